@@ -1,0 +1,308 @@
+"""Controller model CVDM(m, zeta, alpha) and the truth plant, numeric and symbolic.
+
+State ``x = [E, N, psi, u, v, r]`` (eq. 10a), input ``tau = [tau_u, tau_v, tau_r]``.
+
+* Controller model (eq. 2-6): ``M nu' + C(nu) nu + D nu = A tau`` with the single-hull
+  ``M``, ``D``, ``C`` and a diagonal ``A`` given by a :class:`ParameterSet`
+  (the paper's: ``A = diag(1/alpha, 1/alpha, 1/alpha^2)``).
+* Truth plant (DESIGN §3): ``M_p nu_r' + C_p(nu_r) nu_r + D_p nu_r = B f + tau_ext``
+  with ``nu_r = nu - nu_current`` the velocity relative to the water. For a constant,
+  irrotational current this is exact (Fossen 2011, Property 10.1).
+
+Every function here has a numpy version and a CasADi version that agree to machine
+precision; :func:`rk4` works on both.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .platform import Platform
+from .vessel import ROBOAT_HULL, Hull
+
+__all__ = [
+    "ParameterSet",
+    "PARAMETER_SETS",
+    "parameter_set",
+    "kinematics",
+    "cvdm_rhs",
+    "cvdm_rhs_sym",
+    "truth_rhs",
+    "truth_rhs_sym",
+    "rk4",
+    "hold_thrust",
+    "hold_thrust_sym",
+    "kinetic_energy",
+    "A_matrix",
+]
+
+
+# --------------------------------------------------------------------------- parameters
+@dataclass(frozen=True)
+class ParameterSet:
+    """What the online estimator learns, and how it scales the single-hull model.
+
+    The controller model is ``diag(m * s_m) nu' + C nu + diag(zeta * s_d) nu = diag(a) tau``
+    with per-axis factors ``s_m, s_d, a`` (each of length 3) computed from the learned
+    parameter vector ``p`` by :meth:`coefficients`.
+
+    Attributes
+    ----------
+    name : str
+        The ``learn=`` option value.
+    names : tuple of str
+        Parameter names, in order.
+    lower, upper : tuple of float
+        Bounds of each parameter.
+    default : tuple of float
+        Initial value (a single hull).
+    arrival_var : tuple of float
+        Arrival-cost variance of each parameter in the NMHE; its inverse is the arrival
+        weight (eq. 22 lists 0.25 for alpha).
+    """
+
+    name: str
+    names: tuple[str, ...]
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    default: tuple[float, ...]
+    arrival_var: tuple[float, ...]
+
+    @property
+    def n(self) -> int:
+        """Number of learned parameters."""
+        return len(self.names)
+
+    def coefficients(self, p: Any) -> tuple[list[Any], list[Any], list[Any]]:
+        """Per-axis (inertia scale, damping scale, input gain) for parameters ``p``.
+
+        Works for numpy arrays and CasADi symbols alike.
+        """
+        if self.name == "alpha":
+            a = p[0]
+            return [1.0, 1.0, 1.0], [1.0, 1.0, 1.0], [1.0 / a, 1.0 / a, 1.0 / (a * a)]
+        if self.name == "alpha_trans_yaw":
+            at, ay = p[0], p[1]
+            return [1.0, 1.0, 1.0], [1.0, 1.0, 1.0], [1.0 / at, 1.0 / at, 1.0 / (ay * ay)]
+        if self.name == "inertia_damping":
+            # separate inertia and damping scales per axis family: translation, yaw
+            kmt, kmy, kdt, kdy = p[0], p[1], p[2], p[3]
+            return [kmt, kmt, kmy], [kdt, kdt, kdy], [1.0, 1.0, 1.0]
+        raise ValueError(f"unknown parameter set {self.name!r}")
+
+
+PARAMETER_SETS: dict[str, ParameterSet] = {
+    "alpha": ParameterSet("alpha", ("alpha",), (0.25,), (10.0,), (1.0,), (0.25,)),
+    "alpha_trans_yaw": ParameterSet(
+        "alpha_trans_yaw", ("alpha_t", "alpha_psi"), (0.25, 0.25), (10.0, 10.0), (1.0, 1.0),
+        (0.25, 0.25),
+    ),
+    "inertia_damping": ParameterSet(
+        "inertia_damping", ("k_m_trans", "k_m_yaw", "k_d_trans", "k_d_yaw"),
+        (0.25, 0.25, 0.25, 0.25), (100.0, 100.0, 100.0, 100.0), (1.0, 1.0, 1.0, 1.0),
+        (1.0, 1.0, 1.0, 1.0),
+    ),
+}
+"""The available ``learn=`` options."""
+
+
+def parameter_set(name: str | ParameterSet) -> ParameterSet:
+    """Look up a :class:`ParameterSet` by its ``learn=`` name."""
+    if isinstance(name, ParameterSet):
+        return name
+    if name not in PARAMETER_SETS:
+        raise ValueError(f"learn must be one of {', '.join(PARAMETER_SETS)} (got {name!r})")
+    return PARAMETER_SETS[name]
+
+
+def A_matrix(alpha: float) -> np.ndarray:
+    """Eq. (6): ``A = diag(1/alpha, 1/alpha, 1/alpha^2)``."""
+    return np.diag([1.0 / alpha, 1.0 / alpha, 1.0 / alpha**2])
+
+
+# --------------------------------------------------------------------------- kinematics
+def kinematics(x: Any, ops: Any = np) -> list[Any]:
+    """Eq. (1): ``[E', N', psi'] = R(psi) [u, v, r]`` (standard rotation, DESIGN §2)."""
+    c, s = ops.cos(x[2]), ops.sin(x[2])
+    return [c * x[3] - s * x[4], s * x[3] + c * x[4], x[5]]
+
+
+def _current_body(psi: Any, current: Any, ops: Any) -> tuple[Any, Any]:
+    c, s = ops.cos(psi), ops.sin(psi)
+    return c * current[0] + s * current[1], -s * current[0] + c * current[1]
+
+
+# --------------------------------------------------------------------------- CVDM
+def _cvdm_nudot(nu: list[Any], tau: Any, m: list[Any], d: list[Any], a: list[Any]) -> list[Any]:
+    u, v, r = nu
+    # C(nu) nu of eq. (4) with the (scaled) diagonal inertia
+    cu = -m[1] * v * r
+    cv = m[0] * u * r
+    cr = m[1] * v * u - m[0] * u * v
+    return [
+        (a[0] * tau[0] - cu - d[0] * u) / m[0],
+        (a[1] * tau[1] - cv - d[1] * v) / m[1],
+        (a[2] * tau[2] - cr - d[2] * r) / m[2],
+    ]
+
+
+def _cvdm(x: Any, tau: Any, p: Any, hull: Hull, pset: ParameterSet, ops: Any,
+          current: Any = None) -> list[Any]:
+    sm, sd, a = pset.coefficients(p)
+    m = [hull.m11 * sm[0], hull.m22 * sm[1], hull.m33 * sm[2]]
+    d = [hull.zeta_u * sd[0], hull.zeta_v * sd[1], hull.zeta_r * sd[2]]
+    nu = [x[3], x[4], x[5]]
+    if current is None:
+        return kinematics(x, ops) + _cvdm_nudot(nu, tau, m, d, a)
+    uc, vc = _current_body(x[2], current, ops)
+    nur = [x[3] - uc, x[4] - vc, x[5]]
+    acc = _cvdm_nudot(nur, tau, m, d, a)
+    return kinematics(x, ops) + [acc[0] + x[5] * vc, acc[1] - x[5] * uc, acc[2]]
+
+
+def cvdm_rhs(x: np.ndarray, tau: np.ndarray, p: np.ndarray | float = 1.0,
+             hull: Hull = ROBOAT_HULL, learn: str | ParameterSet = "alpha",
+             current: np.ndarray | None = None) -> np.ndarray:
+    """Controller model ``x' = f(x, tau, p)`` (eq. 8), numpy.
+
+    Parameters
+    ----------
+    x : ndarray (6,)
+        State [E, N, psi, u, v, r].
+    tau : ndarray (3,)
+        Generalised force [tau_u, tau_v, tau_r].
+    p : float or ndarray
+        Learned parameters of the :class:`ParameterSet` (``alpha`` for the paper).
+    hull : Hull
+        Single-hull parameters ``m``, ``zeta``.
+    learn : str or ParameterSet
+        Parameterisation; ``"alpha"`` is eq. (6).
+    current : ndarray (2,), optional
+        Water current [E, N] (m/s); damping acts on the velocity relative to the water.
+    """
+    pset = parameter_set(learn)
+    p = np.atleast_1d(np.asarray(p, dtype=float))
+    return np.array(_cvdm(x, tau, p, hull, pset, np, current), dtype=float)
+
+
+def cvdm_rhs_sym(x: Any, tau: Any, p: Any, hull: Hull = ROBOAT_HULL,
+                 learn: str | ParameterSet = "alpha", current: Any = None) -> Any:
+    """Controller model, CasADi (SX or MX) expression of shape (6, 1)."""
+    pset = parameter_set(learn)
+    return ca.vertcat(*_cvdm(x, tau, p, hull, pset, ca, current))
+
+
+def hold_thrust(nu: np.ndarray, p: np.ndarray | float = 1.0, hull: Hull = ROBOAT_HULL,
+                learn: str | ParameterSet = "alpha") -> np.ndarray:
+    """Thrust that holds the motion ``nu`` in steady state: ``A^-1 [C(nu) nu + D nu]``.
+
+    This is the NMPC's input reference ``tau_ref`` (DESIGN §7).
+    """
+    pset = parameter_set(learn)
+    p = np.atleast_1d(np.asarray(p, dtype=float))
+    return np.array(_hold(list(nu), p, hull, pset), dtype=float)
+
+
+def hold_thrust_sym(nu: Any, p: Any, hull: Hull = ROBOAT_HULL,
+                    learn: str | ParameterSet = "alpha") -> Any:
+    """CasADi version of :func:`hold_thrust`."""
+    pset = parameter_set(learn)
+    return ca.vertcat(*_hold([nu[0], nu[1], nu[2]], p, hull, pset))
+
+
+def _hold(nu: list[Any], p: Any, hull: Hull, pset: ParameterSet) -> list[Any]:
+    sm, sd, a = pset.coefficients(p)
+    m = [hull.m11 * sm[0], hull.m22 * sm[1], hull.m33 * sm[2]]
+    d = [hull.zeta_u * sd[0], hull.zeta_v * sd[1], hull.zeta_r * sd[2]]
+    u, v, r = nu
+    c = [-m[1] * v * r, m[0] * u * r, (m[1] - m[0]) * u * v]
+    return [(c[i] + d[i] * nu[i]) / a[i] for i in range(3)]
+
+
+# --------------------------------------------------------------------------- truth
+def _truth(x: Any, f: Any, platform: Platform, current: Any, tau_ext: Any, ops: Any,
+           quadratic_drag: Any = None) -> list[Any]:
+    M, D, B = platform.mass_matrix, platform.damping_matrix, platform.B
+    if current is None:
+        uc, vc = 0.0, 0.0
+    else:
+        uc, vc = _current_body(x[2], current, ops)
+    nur = [x[3] - uc, x[4] - vc, x[5]]
+    tau = [sum(B[i, j] * f[j] for j in range(B.shape[1]) if B[i, j] != 0.0) for i in range(3)]
+    if tau_ext is not None:
+        tau = [tau[i] + tau_ext[i] for i in range(3)]
+    a1 = M[0, 0] * nur[0] + M[0, 1] * nur[1] + M[0, 2] * nur[2]
+    a2 = M[1, 0] * nur[0] + M[1, 1] * nur[1] + M[1, 2] * nur[2]
+    cn = [-a2 * nur[2], a1 * nur[2], a2 * nur[0] - a1 * nur[1]]
+    rhs = [tau[i] - cn[i] - sum(D[i, j] * nur[j] for j in range(3)) for i in range(3)]
+    if quadratic_drag is not None:
+        cq = quadratic_drag
+        for xk, yk in platform.hull_offsets:
+            vk = [nur[0] - yk * nur[2], nur[1] + xk * nur[2], nur[2]]
+            fk = [cq[i] * ops.fabs(vk[i]) * vk[i] if ops is ca else cq[i] * abs(vk[i]) * vk[i]
+                  for i in range(3)]
+            # transmit through H_k' (force at hull k -> platform CM)
+            rhs[0] = rhs[0] - fk[0]
+            rhs[1] = rhs[1] - fk[1]
+            rhs[2] = rhs[2] - (-yk * fk[0] + xk * fk[1] + fk[2])
+    Minv = np.linalg.inv(M)
+    acc = [sum(Minv[i, j] * rhs[j] for j in range(3)) for i in range(3)]
+    # nu' = nu_r' + nu_c' with nu_c' = [r v_c, -r u_c, 0] for a constant world current
+    return kinematics(x, ops) + [acc[0] + x[5] * vc, acc[1] - x[5] * uc, acc[2]]
+
+
+def truth_rhs(x: np.ndarray, f: np.ndarray, platform: Platform,
+              current: np.ndarray | None = None, tau_ext: np.ndarray | None = None,
+              quadratic_drag: np.ndarray | None = None) -> np.ndarray:
+    """Truth plant ``x' = f_p(x, f)`` of a latched platform (DESIGN §3), numpy.
+
+    Parameters
+    ----------
+    x : ndarray (6,)
+        State [E, N, psi, u, v, r] (absolute velocities, body frame).
+    f : ndarray (4n,)
+        Thruster forces actually produced (N).
+    platform : Platform
+        Supplies ``B``, ``M_p``, ``D_p``.
+    current : ndarray (2,), optional
+        Water current [E, N] (m/s).
+    tau_ext : ndarray (3,), optional
+        External generalised force in the body frame (waves, wind).
+    quadratic_drag : ndarray (3,), optional
+        Per-hull quadratic drag coefficients (kg/m, kg/m, kg m^2) acting on each hull's
+        own velocity relative to the water.
+    """
+    return np.array(_truth(x, f, platform, current, tau_ext, np, quadratic_drag), dtype=float)
+
+
+def truth_rhs_sym(x: Any, f: Any, platform: Platform, current: Any = None,
+                  tau_ext: Any = None, quadratic_drag: Any = None) -> Any:
+    """Truth plant, CasADi expression (6, 1)."""
+    return ca.vertcat(*_truth(x, f, platform, current, tau_ext, ca, quadratic_drag))
+
+
+# --------------------------------------------------------------------------- helpers
+def rk4(rhs: Callable[[Any, Any], Any], x: Any, u: Any, h: float, steps: int = 1) -> Any:
+    """Classic Runge-Kutta 4 of ``x' = rhs(x, u)`` over ``h`` in ``steps`` sub-steps.
+
+    Works unchanged on numpy arrays and CasADi expressions (zero-order hold on ``u``).
+    """
+    dt = h / steps
+    for _ in range(steps):
+        k1 = rhs(x, u)
+        k2 = rhs(x + dt / 2 * k1, u)
+        k3 = rhs(x + dt / 2 * k2, u)
+        k4 = rhs(x + dt * k3, u)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def kinetic_energy(nu: np.ndarray, M: np.ndarray) -> float:
+    """``0.5 nu' M nu``."""
+    nu = np.asarray(nu, dtype=float)
+    return 0.5 * float(nu @ M @ nu)

@@ -1,0 +1,155 @@
+"""LB-NMPC (Algorithm 1): NMHE -> NMPC -> coordination, on one RTI engine.
+
+``step(t, y)`` is ``feedback(t, y)`` (measurement -> thruster command: the only work on
+the latency path) followed by ``prepare()`` (shift and linearise both problems for the
+next sample).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from .allocation import Allocator
+from .mhe import NMHE, PAPER_SIGMA
+from .nmpc import NMPC, Weights
+from .platform import Platform
+from .reference import Reference
+from .sim.runner import Command
+
+__all__ = ["LBNMPC"]
+
+
+class LBNMPC:
+    """Learning-based NMPC of a latched platform.
+
+    Parameters
+    ----------
+    platform : Platform
+        The platform (``B`` and thruster limits for coordination; the model sees only
+        the single hull and the learned parameters).
+    reference : Reference
+        Time-parametrised path.
+    dt : float
+        Sample time (s), 0.2 in the paper.
+    horizon : int
+        N for both estimator and controller (15).
+    learn : str
+        Learned parameter set (``"alpha"``: the paper).
+    alpha0 : float or sequence
+        Initial parameter values (a single hull: 1).
+    freeze_alpha : bool
+        Keep the parameters at ``alpha0`` (the no-learning comparison).
+    weights : str or Weights
+        NMPC weights preset (``"tuned"``, ``"paper"``) or explicit.
+    input_reference : {"hold", "zero"}
+        NMPC input reference (``"zero"`` is the paper's literal cost).
+    sigma : sequence of 4 float
+        NMHE measurement sigma (E, N, psi, r).
+    process_noise : sequence of 6 float, optional
+        NMHE process-noise sigma per sample; None = none (paper).
+    tau_max : float
+        NMPC bound on |tau_i| (40).
+    area, speed_limits : optional
+        Soft state bounds of the NMPC (operating area X, speed set V).
+    integrator_steps : int
+        RK4 steps per sample interval in both models.
+    """
+
+    def __init__(self, platform: Platform, reference: Reference, *, dt: float = 0.2,
+                 horizon: int = 15, learn: str = "alpha",
+                 alpha0: float | Sequence[float] | None = None, freeze_alpha: bool = False,
+                 weights: str | Weights = "tuned", input_reference: str = "hold",
+                 sigma: Sequence[float] = PAPER_SIGMA,
+                 process_noise: Sequence[float] | None = None, tau_max: float = 40.0,
+                 area: Sequence[float] | None = None,
+                 speed_limits: Sequence[float] | None = None, integrator_steps: int = 1):
+        self.platform = platform
+        self.reference = reference
+        self.dt = float(dt)
+        p_init = None if alpha0 is None else np.atleast_1d(np.asarray(alpha0, dtype=float))
+        self.mhe = NMHE(platform.hull, N=horizon, Ts=dt, learn=learn, sigma=sigma,
+                        process_noise=process_noise, p_init=p_init, fixed_params=freeze_alpha,
+                        integrator_steps=integrator_steps)
+        self.mpc = NMPC(platform.hull, N=horizon, Ts=dt, learn=learn, weights=weights,
+                        input_reference=input_reference, tau_max=tau_max, area=area,
+                        speed_limits=speed_limits, integrator_steps=integrator_steps)
+        self.allocator = Allocator(platform.B, -platform.f_max, platform.f_max)
+        self.param_names = self.mhe.pset.names
+        self._started = False
+        self._t_next = 0.0
+        self._tau_applied = np.zeros(3)
+        self.solver_failures = 0
+        self.last: Command | None = None
+        self._prep_times = {"mhe_prepare": 0.0, "nmpc_prepare": 0.0}
+
+    @property
+    def dropped_measurements(self) -> int:
+        """Samples whose pose measurement was missing or rejected."""
+        return self.mhe.dropped_measurements
+
+    # ------------------------------------------------------------------ phases
+    def feedback(self, t: float, y: np.ndarray) -> Command:
+        """Measurement ``y = [E, N, psi, r, tau_u, tau_v, tau_r]`` -> thruster forces."""
+        t0 = time.perf_counter()
+        y = np.asarray(y, dtype=float).reshape(-1)
+        if y.shape[0] < 4:
+            raise ValueError(f"measurement y must have at least 4 entries [E, N, psi, r] (got {y.shape[0]})")
+        if not self._started:
+            self._start(t, y)
+        x_hat, p_hat = self.mhe.feedback(y[:4])
+        t1 = time.perf_counter()
+        fail_before = self.mpc.solver.n_failures
+        tau = self.mpc.feedback(x_hat, p_hat)
+        if self.mpc.solver.n_failures != fail_before or self.mhe.solver.info.ok is False:
+            self.solver_failures += 1
+        if not np.all(np.isfinite(tau)):
+            tau = np.zeros(3)
+        t2 = time.perf_counter()
+        res = self.allocator.allocate(tau)
+        self._tau_applied = res.tau
+        t3 = time.perf_counter()
+        timing = {
+            "mhe_feedback": t1 - t0, "nmpc_feedback": t2 - t1, "allocation": t3 - t2,
+            "feedback": t3 - t0, **self._prep_times,
+        }
+        timing["mhe"] = timing["mhe_feedback"] + timing["mhe_prepare"]
+        timing["nmpc"] = timing["nmpc_feedback"] + timing["nmpc_prepare"]
+        timing["prepare"] = timing["mhe_prepare"] + timing["nmpc_prepare"]
+        timing["total"] = timing["feedback"] + timing["prepare"]
+        self._t_next = t + self.dt
+        cmd = Command(forces=res.forces, tau=tau, alpha=p_hat, x_hat=x_hat, timing=timing,
+                      saturated=res.saturated)
+        self.last = cmd
+        return cmd
+
+    def prepare(self) -> None:
+        """Shift both horizons and linearise them for the next sample."""
+        t0 = time.perf_counter()
+        self.mhe.prepare(self._tau_applied)
+        t1 = time.perf_counter()
+        xr = self.reference.sample(self._t_next, self.mpc.N, self.dt)
+        self.mpc.prepare(xr, self._tau_applied)
+        t2 = time.perf_counter()
+        self._prep_times = {"mhe_prepare": t1 - t0, "nmpc_prepare": t2 - t1}
+
+    def step(self, t: float, y: np.ndarray) -> Command:
+        """:meth:`feedback` then :meth:`prepare` (one controller sample)."""
+        cmd = self.feedback(t, y)
+        self.prepare()
+        return cmd
+
+    # ------------------------------------------------------------------ internals
+    def _start(self, t: float, y: np.ndarray) -> None:
+        ym = y[:4].copy()
+        if not np.all(np.isfinite(ym[:3])):
+            ym[:3] = self.reference.state(t)[:3]
+        if not np.isfinite(ym[3]):
+            ym[3] = 0.0
+        self.mhe.initialize(ym)
+        xr = self.reference.sample(t, self.mpc.N, self.dt)
+        x0 = np.array([ym[0], ym[1], ym[2], 0.0, 0.0, ym[3]])
+        self.mpc.initialize(x0, self.mhe.p_init, xr)
+        self._started = True

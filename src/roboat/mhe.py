@@ -1,0 +1,194 @@
+"""Nonlinear moving-horizon estimation of the state and the learned parameters
+(Sec. III-B, eq. 19-23), solved by the RTI engine.
+
+The window holds N+1 samples. The decision variables are the augmented state at the
+window start ``z_0 = [x_0, p]`` (the parameters are constant inside the window) and,
+with process noise enabled, one disturbance per interval. The applied ``tau`` are
+known inputs. The arrival cost weights ``z_0`` against the previous estimate with
+``H_N`` (eq. 22, read as the weight itself); the stage cost weights
+``y_m - h(x)`` with ``H_k = diag(sigma)^-2`` (eq. 21). The ``tau`` rows of ``h``
+are constant (tau is known), so only the pose and yaw-rate rows are kept.
+Before N+1 samples exist the missing samples carry zero weight: the window grows from
+what is there.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import casadi as ca
+import numpy as np
+
+from .dynamics import ParameterSet, cvdm_rhs_sym, parameter_set, rk4
+from .rti import LsqOcp, RtiSolver
+from .sim.sensors import wrap_angle
+from .vessel import ROBOAT_HULL, Hull
+
+__all__ = ["NMHE", "PAPER_ARRIVAL_VAR", "PAPER_SIGMA"]
+
+PAPER_SIGMA = (0.05, 0.05, 0.07, 0.01)
+"""Measurement sigma of E, N, psi, r (eq. 21, in SI units)."""
+PAPER_ARRIVAL_VAR = (10.0, 10.0, 6.28, 1.0, 1.0, 10.0)
+"""Eq. (22): arrival-cost variances of E, N, psi, u, v, r (alpha's 0.25 is in the
+parameter set)."""
+
+_NY = 4  # measured rows: E, N, psi, r
+
+
+class NMHE:
+    """Moving-horizon estimator of ``x`` and the learned parameters ``p``.
+
+    Parameters
+    ----------
+    hull : Hull
+        Single-hull parameters of the model CVDM.
+    N : int
+        Window length in intervals (N+1 samples); paper: 15.
+    Ts : float
+        Sample time (s).
+    learn : str or ParameterSet
+        Which parameters are learned (``"alpha"`` = the paper).
+    sigma : sequence of 4 float
+        Measurement sigma of E, N, psi, r.
+    arrival_var : sequence of 6 float
+        Arrival variances of the state (eq. 22).
+    process_noise : sequence of 6 float, optional
+        Per-sample sigma of an additive disturbance on each state; None = exact model.
+    p_init : sequence of float, optional
+        Initial parameters (default: the parameter set's default, a single hull).
+    fixed_params : bool
+        Keep the parameters at ``p_init`` (frozen-alpha comparison).
+    integrator_steps : int
+        RK4 steps per interval.
+    """
+
+    def __init__(self, hull: Hull = ROBOAT_HULL, N: int = 15, Ts: float = 0.2,
+                 learn: str | ParameterSet = "alpha", sigma: Sequence[float] = PAPER_SIGMA,
+                 arrival_var: Sequence[float] = PAPER_ARRIVAL_VAR,
+                 process_noise: Sequence[float] | None = None,
+                 p_init: Sequence[float] | None = None, fixed_params: bool = False,
+                 integrator_steps: int = 1):
+        if int(N) != N or N < 1:
+            raise ValueError(f"NMHE horizon N must be an integer >= 1 (got {N!r})")
+        if not Ts > 0:
+            raise ValueError(f"NMHE Ts must be > 0 s (got {Ts!r})")
+        self.pset = parameter_set(learn)
+        self.hull, self.N, self.Ts = hull, int(N), float(Ts)
+        npar = self.pset.n
+        self.nz = 6 + npar
+        sigma = np.asarray(sigma, dtype=float)
+        if sigma.shape != (_NY,) or np.any(sigma <= 0):
+            raise ValueError(f"NMHE sigma must be 4 positive numbers for E, N, psi, r (got {sigma})")
+        self.w_meas = 1.0 / sigma
+        arr = np.concatenate([np.asarray(arrival_var, float), np.asarray(self.pset.arrival_var)])
+        self.w_arrival = np.sqrt(1.0 / arr)
+        self.p_init = np.asarray(self.pset.default if p_init is None else p_init, dtype=float)
+        if self.p_init.shape != (npar,):
+            raise ValueError(f"p_init must have {npar} entries {self.pset.names} (got {self.p_init})")
+        lo, hi = np.asarray(self.pset.lower), np.asarray(self.pset.upper)
+        if np.any(self.p_init < lo) or np.any(self.p_init > hi):
+            raise ValueError(f"p_init {self.p_init} outside the bounds [{lo}, {hi}] of {self.pset.names}")
+        self.fixed_params = bool(fixed_params)
+        self.process_noise = None if process_noise is None else np.asarray(process_noise, float)
+        self.solver = RtiSolver(self._build(int(integrator_steps)))
+        s = self.solver
+        vmax = np.array([3.0, 3.0, 3.0])
+        s.lbx0 = np.concatenate([np.full(3, -1e20), -vmax, lo])
+        s.ubx0 = np.concatenate([np.full(3, 1e20), vmax, hi])
+        if self.fixed_params:
+            s.lbx0[6:] = self.p_init
+            s.ubx0[6:] = self.p_init
+        if self.process_noise is not None:
+            s.lbu = -10 * self.process_noise
+            s.ubu = 10 * self.process_noise
+        self.n_samples = 0
+        self.dropped_measurements = 0
+
+    # ------------------------------------------------------------------ model
+    def _build(self, steps: int) -> LsqOcp:
+        nz, npar, hull, pset = self.nz, self.pset.n, self.hull, self.pset
+        nw = 0 if self.process_noise is None else 6
+        z = ca.SX.sym("z", nz)
+        w = ca.SX.sym("w", nw)
+        p = ca.SX.sym("p", _NY + _NY + 3)  # y, weights, tau
+        y, wt, tau = p[:_NY], p[_NY:2 * _NY], p[2 * _NY:]
+        x, par = z[:6], z[6:]
+        xn = rk4(lambda xx, uu: cvdm_rhs_sym(xx, uu, par, hull, pset), x, tau, self.Ts, steps)
+        if nw:
+            xn = xn + w
+        F = ca.Function("mhe_F", [z, w, p], [ca.vertcat(xn, par)])
+        h = ca.vertcat(x[0], x[1], x[2], x[5])
+        res = wt * (y - h)
+        if nw:
+            res_stage = ca.vertcat(res, w / self.process_noise)
+        else:
+            res_stage = res
+        r = ca.Function("mhe_r", [z, w, p], [res_stage])
+        rN = ca.Function("mhe_rN", [z, p], [res])
+        p0 = ca.SX.sym("p0", 2 * nz)
+        r0 = ca.Function("mhe_r0", [z, p0], [p0[nz:] * (z - p0[:nz])])
+        return LsqOcp(nx=nz, nu=nw, N=self.N, n_p=2 * _NY + 3, dynamics=F, stage_residual=r,
+                      terminal_residual=rN, initial_residual=r0, n_p0=2 * nz,
+                      x0_fixed=False, name="mhe")
+
+    # ------------------------------------------------------------------ API
+    @property
+    def x_hat(self) -> np.ndarray:
+        """Current state estimate at the newest sample (6,)."""
+        return self.solver.x[-1, :6].copy()
+
+    @property
+    def p_hat(self) -> np.ndarray:
+        """Current parameter estimate."""
+        return self.solver.x[-1, 6:].copy()
+
+    def initialize(self, y: np.ndarray, p: Sequence[float] | None = None) -> None:
+        """Start the window from one measurement ``y = [E, N, psi, r]`` at rest."""
+        y = np.asarray(y, dtype=float)
+        s = self.solver
+        pp = self.p_init if p is None else np.asarray(p, float)
+        z0 = np.concatenate([[y[0], y[1], y[2], 0.0, 0.0, 0.0], pp])
+        s.x[:] = z0
+        s.u[:] = 0.0
+        s.p[:] = 0.0
+        s.p[:, :_NY] = z0[[0, 1, 2, 5]]
+        s.p0 = np.concatenate([z0, self.w_arrival])
+        self.n_samples = 0
+        s.prepare()
+
+    def feedback(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Fuse the newest measurement ``y = [E, N, psi (wrapped), r]``.
+
+        Missing or non-finite entries get zero weight (the estimator predicts through
+        them). Returns ``(x_hat, p_hat)``.
+        """
+        y = np.asarray(y, dtype=float)[:_NY].copy()
+        s = self.solver
+        xN = s.x[-1]
+        mask = np.isfinite(y)
+        if not mask[:3].all():
+            self.dropped_measurements += 1
+        y[2] = xN[2] + wrap_angle(y[2] - xN[2]) if mask[2] else xN[2]
+        pred = xN[[0, 1, 2, 5]]
+        y = np.where(mask, y, pred)
+        pl = s.p[-1].copy()
+        pl[:_NY] = y
+        pl[_NY:2 * _NY] = self.w_meas * mask
+        s.feedback(p_last=pl)
+        self.n_samples += 1
+        return self.x_hat, self.p_hat
+
+    def prepare(self, tau_applied: np.ndarray) -> None:
+        """Shift the window after ``tau_applied`` was sent, and linearise."""
+        s = self.solver
+        tau = np.asarray(tau_applied, dtype=float)
+        # arrival prior: the estimate of the sample that becomes the window start
+        s.p0[: self.nz] = s.x[1]
+        s.p[-1, 2 * _NY:] = tau  # the interval that starts now
+        z_next = np.asarray(s.ocp.dynamics(s.x[-1], np.zeros(s.ocp.nu), s.p[-1])).ravel()
+        s.shift(x_last=z_next, u_last=np.zeros(s.ocp.nu) if s.ocp.nu else None)
+        pl = s.p[-1]
+        pl[:_NY] = z_next[[0, 1, 2, 5]]
+        pl[_NY:2 * _NY] = 0.0  # no data yet for the newest sample
+        pl[2 * _NY:] = 0.0
+        s.prepare()

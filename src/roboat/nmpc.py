@@ -1,0 +1,199 @@
+"""Nonlinear MPC of the platform on the learned model (Sec. III-C, eq. 24-27).
+
+Stage cost ``||x_r - x||_Q^2 + ||tau - tau_ref||_R^2``, terminal ``||x_r - x||_{Q_N}^2``
+with ``R = R_base * A(p)^2`` (eq. 26b) and the model CVDM updated from the learned
+parameters every sample. The parameters enter the OCP as constant states fixed at
+the initial stage, so a new estimate reaches the QP at feedback time through the exact
+sensitivities, not one sample late.
+
+``input_reference="hold"`` (default) penalises ``tau - tau_ref`` with ``tau_ref`` the thrust
+that holds the reference motion under the current model, ``A^-1 [C(nu_r) nu_r + D nu_r]``;
+``"zero"`` is the paper's literal cost (25a), which lags a moving reference by metres.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .dynamics import ParameterSet, cvdm_rhs_sym, hold_thrust_sym, parameter_set, rk4
+from .rti import LsqOcp, RtiSolver
+from .vessel import ROBOAT_HULL, Hull
+
+__all__ = ["NMPC", "Weights", "WEIGHT_PRESETS"]
+
+_NP_STAGE = 6 + 6 + 3 + 1  # x_ref, sqrt(Q), sqrt(R_base), tau_ref switch
+
+
+@dataclass(frozen=True)
+class Weights:
+    """NMPC weights: ``Q`` (6), ``R`` base (3) and terminal factor (Q_N = factor * Q)."""
+
+    Q: tuple[float, ...]
+    R: tuple[float, ...]
+    terminal: float = 10.0
+    du: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if len(self.Q) != 6 or any(not np.isfinite(q) or q < 0 for q in self.Q):
+            raise ValueError(f"weights.Q must be 6 finite numbers >= 0 (got {self.Q})")
+        if len(self.R) != 3 or any(not np.isfinite(r) or r <= 0 for r in self.R):
+            raise ValueError(f"weights.R must be 3 finite numbers > 0 (got {self.R})")
+        if not np.isfinite(self.terminal) or self.terminal < 0:
+            raise ValueError(f"weights.terminal must be >= 0 (got {self.terminal})")
+        if self.du is not None and (len(self.du) != 3 or any(d < 0 for d in self.du)):
+            raise ValueError(f"weights.du must be 3 numbers >= 0 (got {self.du})")
+
+
+WEIGHT_PRESETS: dict[str, Weights] = {
+    "paper": Weights(Q=(1.0, 1.0, 0.3, 0.0, 0.0, 0.0), R=(0.5, 0.5, 2.0), terminal=10.0),
+    "tuned": Weights(Q=(1000.0, 1000.0, 300.0, 0.0, 0.0, 0.0), R=(0.5, 0.5, 2.0), terminal=10.0,
+                     du=(0.5, 0.5, 1.0)),
+}
+"""``paper``: eq. (26) as printed. ``tuned``: the same ratios inside Q and inside R, the
+position weight raised 1000x against R, plus a small input-rate penalty."""
+
+
+class NMPC:
+    """NMPC on the RTI engine.
+
+    Parameters
+    ----------
+    hull : Hull
+        Single-hull parameters.
+    N, Ts : int, float
+        Horizon intervals and sample time; paper: 15, 0.2 s.
+    learn : str or ParameterSet
+        Model parameterisation (must match the estimator).
+    weights : str or Weights
+        ``"tuned"`` (default), ``"paper"`` or a :class:`Weights`.
+    input_reference : {"hold", "zero"}
+        ``tau_ref`` of the input cost (see module docstring).
+    tau_max : float or sequence of 3
+        ``|tau_i| <= tau_max`` (eq. 27; 40 N, 40 N, 40 N m).
+    area : (E_min, E_max, N_min, N_max), optional
+        Operating area X (soft bounds on position).
+    speed_limits : (u_max, v_max, r_max), optional
+        Speed set V (soft bounds on |u|, |v|, |r|).
+    integrator_steps : int
+        RK4 steps per interval.
+    """
+
+    def __init__(self, hull: Hull = ROBOAT_HULL, N: int = 15, Ts: float = 0.2,
+                 learn: str | ParameterSet = "alpha", weights: str | Weights = "tuned",
+                 input_reference: str = "hold", tau_max: float | Sequence[float] = 40.0,
+                 area: Sequence[float] | None = None,
+                 speed_limits: Sequence[float] | None = None, integrator_steps: int = 1):
+        if int(N) != N or N < 1:
+            raise ValueError(f"NMPC horizon N must be an integer >= 1 (got {N!r})")
+        if not Ts > 0:
+            raise ValueError(f"NMPC Ts must be > 0 s (got {Ts!r})")
+        if input_reference not in ("hold", "zero"):
+            raise ValueError(f"input_reference must be 'hold' or 'zero' (got {input_reference!r})")
+        if isinstance(weights, str):
+            if weights not in WEIGHT_PRESETS:
+                raise ValueError(f"weights must be one of {', '.join(WEIGHT_PRESETS)} or a Weights (got {weights!r})")
+            weights = WEIGHT_PRESETS[weights]
+        self.weights = weights
+        self.pset = parameter_set(learn)
+        self.hull, self.N, self.Ts = hull, int(N), float(Ts)
+        self.input_reference = input_reference
+        self.nz = 6 + self.pset.n
+        tm = np.broadcast_to(np.asarray(tau_max, dtype=float), (3,)).copy()
+        if np.any(~np.isfinite(tm)) or np.any(tm <= 0):
+            raise ValueError(f"tau_max must be > 0 (got {tau_max})")
+        self.tau_max = tm
+        soft_idx: list[int] = []
+        lbx: list[float] = []
+        ubx: list[float] = []
+        if area is not None:
+            a = [float(v) for v in area]
+            if len(a) != 4 or a[0] >= a[1] or a[2] >= a[3]:
+                raise ValueError(f"area must be (E_min, E_max, N_min, N_max) with min < max (got {area})")
+            soft_idx += [0, 1]
+            lbx += [a[0], a[2]]
+            ubx += [a[1], a[3]]
+        if speed_limits is not None:
+            v = [float(s) for s in speed_limits]
+            if len(v) != 3 or any(s <= 0 for s in v):
+                raise ValueError(f"speed_limits must be 3 numbers > 0 (u, v, r) (got {speed_limits})")
+            soft_idx += [3, 4, 5]
+            lbx += [-s for s in v]
+            ubx += v
+        du = None if weights.du is None else np.sqrt(np.asarray(weights.du, float))
+        self.solver = RtiSolver(self._build(int(integrator_steps), tuple(soft_idx), du))
+        s = self.solver
+        s.lbu, s.ubu = -self.tau_max, self.tau_max.copy()
+        s.lbx, s.ubx = np.asarray(lbx), np.asarray(ubx)
+        self._q = np.sqrt(np.asarray(weights.Q, float))
+        self._qN = np.sqrt(np.asarray(weights.Q, float) * weights.terminal)
+        self._r = np.sqrt(np.asarray(weights.R, float))
+        self._mode = 1.0 if input_reference == "hold" else 0.0
+        self._initialized = False
+
+    def _build(self, steps: int, soft_idx: tuple[int, ...], du: np.ndarray | None) -> LsqOcp:
+        hull, pset = self.hull, self.pset
+        z = ca.SX.sym("z", self.nz)
+        u = ca.SX.sym("tau", 3)
+        p = ca.SX.sym("p", _NP_STAGE)
+        x, par = z[:6], z[6:]
+        xr, q, rw, mode = p[:6], p[6:12], p[12:15], p[15]
+        xn = rk4(lambda xx, uu: cvdm_rhs_sym(xx, uu, par, hull, pset), x, u, self.Ts, steps)
+        F = ca.Function("mpc_F", [z, u, p], [ca.vertcat(xn, par)])
+        _, _, a = pset.coefficients(par)
+        tau_ref = mode * hold_thrust_sym(xr[3:6], par, hull, pset)
+        a_vec = ca.vertcat(*a)
+        res = ca.vertcat(q * (x - xr), rw * a_vec * (u - tau_ref))
+        r = ca.Function("mpc_r", [z, u, p], [res])
+        rN = ca.Function("mpc_rN", [z, p], [q * (x - xr)])
+        return LsqOcp(nx=self.nz, nu=3, N=self.N, n_p=_NP_STAGE, dynamics=F, stage_residual=r,
+                      terminal_residual=rN, x0_fixed=True, soft_idx=soft_idx, du_weight=du,
+                      name="nmpc")
+
+    # ------------------------------------------------------------------ API
+    def set_reference(self, x_ref: np.ndarray, psi_now: float | None = None) -> None:
+        """Set the reference over the horizon, shape (N+1, 6).
+
+        ``psi_now`` (the current heading estimate, unwrapped) shifts the reference
+        heading by whole turns so it lies on the estimate's branch.
+        """
+        xr = np.array(x_ref, dtype=float)
+        if xr.shape != (self.N + 1, 6):
+            raise ValueError(f"x_ref must have shape ({self.N + 1}, 6) (got {xr.shape})")
+        if psi_now is not None:
+            xr[:, 2] += 2 * np.pi * np.round((psi_now - xr[0, 2]) / (2 * np.pi))
+        s = self.solver
+        s.p[:, :6] = xr
+        s.p[:, 6:12] = self._q
+        s.p[-1, 6:12] = self._qN
+        s.p[:, 12:15] = self._r
+        s.p[:, 15] = self._mode
+
+    def initialize(self, x0: np.ndarray, p: np.ndarray, x_ref: np.ndarray) -> None:
+        """Cold start: the reference as state guess, the holding thrust as input guess."""
+        s = self.solver
+        self.set_reference(x_ref, psi_now=float(x0[2]))
+        s.x[:, :6] = s.p[:, :6]
+        s.x[0, :6] = x0
+        s.x[:, 6:] = p
+        s.u[:] = 0.0
+        s.u_prev = np.zeros(3)
+        s.prepare()
+        self._initialized = True
+
+    def feedback(self, x_hat: np.ndarray, p_hat: np.ndarray) -> np.ndarray:
+        """Solve one QP for the current estimate; returns the first input tau_0."""
+        z0 = np.concatenate([x_hat, p_hat])
+        self.solver.feedback(x0=z0)
+        return self.solver.u[0].copy()
+
+    def prepare(self, x_ref_next: np.ndarray, u_applied: np.ndarray) -> None:
+        """Shift to the next sample, set its reference and linearise."""
+        s = self.solver
+        s.u_prev = np.asarray(u_applied, dtype=float)
+        s.shift()
+        self.set_reference(x_ref_next, psi_now=float(s.x[0, 2]))
+        s.prepare()

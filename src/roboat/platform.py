@@ -1,0 +1,258 @@
+"""Latched platforms: cells on the latch grid -> centre of mass, B, truth M_p and D_p.
+
+A platform is a set of identical hulls on a latch grid. Cell ``(i, j)`` puts a hull's
+centre at ``(length * i, width * j)`` (0.90 i, 0.45 j for the Roboat) with the same
+heading as the platform. The platform's body frame (x forward, y to port) has its
+origin at the centre of mass, which for identical hulls is the mean of hull centres.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from functools import cached_property
+
+import numpy as np
+
+from .vessel import ROBOAT_HULL, Hull
+
+__all__ = ["Platform", "PlatformError", "SHAPES", "coriolis_matrix"]
+
+SHAPES: dict[str, tuple[tuple[int, int], ...]] = {
+    "single": ((0, 0),),
+    "side_by_side": ((0, 0), (0, 1)),
+    "back_to_front": ((0, 0), (1, 0)),
+    "L3": ((0, 0), (1, 0), (0, 1)),
+    "square4": ((0, 0), (1, 0), (0, 1), (1, 1)),
+    "line3": ((0, 0), (1, 0), (2, 0)),
+}
+"""Named shapes: the paper's four configurations plus two common extras."""
+
+
+class PlatformError(ValueError):
+    """An invalid platform description (empty, duplicate, disconnected, bad cells)."""
+
+
+def coriolis_matrix(M: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """3-DOF Coriolis-centripetal matrix of a symmetric inertia matrix (Fossen's form).
+
+    For a diagonal ``M`` this is eq. (4) of the paper. ``C(nu)`` is skew-symmetric, so
+    ``nu' C(nu) nu = 0``.
+    """
+    a1 = M[0, 0] * nu[0] + M[0, 1] * nu[1] + M[0, 2] * nu[2]
+    a2 = M[1, 0] * nu[0] + M[1, 1] * nu[1] + M[1, 2] * nu[2]
+    return np.array([[0.0, 0.0, -a2], [0.0, 0.0, a1], [a2, -a1, 0.0]])
+
+
+def _as_cell(cell: object, index: int) -> tuple[int, int]:
+    try:
+        items = list(cell)  # type: ignore[call-overload]
+    except TypeError:
+        raise PlatformError(
+            f"cell #{index} {cell!r} is not a pair of integers (i, j)"
+        ) from None
+    if len(items) != 2:
+        raise PlatformError(f"cell #{index} {cell!r} must have exactly two integers (i, j)")
+    out = []
+    for c in items:
+        if isinstance(c, bool) or not isinstance(c, (int, np.integer, float, np.floating)):
+            raise PlatformError(f"cell #{index} {cell!r} is not a pair of integers (i, j)")
+        if isinstance(c, (float, np.floating)) and (not np.isfinite(c) or c != int(c)):
+            raise PlatformError(f"cell #{index} {cell!r} is not on the latch grid (non-integer)")
+        out.append(int(c))
+    return out[0], out[1]
+
+
+def _components(cells: Sequence[tuple[int, int]]) -> list[list[tuple[int, int]]]:
+    remaining = set(cells)
+    groups = []
+    for start in cells:
+        if start not in remaining:
+            continue
+        stack, group = [start], []
+        remaining.discard(start)
+        while stack:
+            i, j = stack.pop()
+            group.append((i, j))
+            for nb in ((i + 1, j), (i - 1, j), (i, j + 1), (i, j - 1)):
+                if nb in remaining:
+                    remaining.discard(nb)
+                    stack.append(nb)
+        groups.append(sorted(group))
+    return groups
+
+
+class Platform:
+    """A rigid platform of identical latched hulls.
+
+    Parameters
+    ----------
+    cells : iterable of (int, int)
+        Latch-grid cells, one per hull; the order fixes the column order of ``B``.
+    hull : Hull, optional
+        Parameters of each hull (default: the identified Roboat hull).
+    name : str, optional
+        A label for reports.
+
+    Raises
+    ------
+    PlatformError
+        If there are no cells, a cell is not a pair of integers, two hulls share a
+        cell, or the hulls are not edge-connected.
+    """
+
+    def __init__(self, cells: Iterable[object], hull: Hull = ROBOAT_HULL, name: str | None = None):
+        if isinstance(cells, (str, bytes)):
+            raise PlatformError(f"cells must be a list of (i, j) pairs (got the string {cells!r})")
+        parsed = [_as_cell(c, k) for k, c in enumerate(cells)]
+        if not parsed:
+            raise PlatformError("a platform needs at least one hull (got no cells)")
+        seen: dict[tuple[int, int], int] = {}
+        dups = []
+        for c in parsed:
+            if c in seen:
+                dups.append(c)
+            seen[c] = 1
+        if dups:
+            raise PlatformError(f"two hulls cannot share a cell: duplicate cells {sorted(set(dups))}")
+        groups = _components(parsed)
+        if len(groups) > 1:
+            desc = "; ".join(str(g) for g in groups)
+            raise PlatformError(
+                f"hulls must be edge-connected, but the cells form {len(groups)} separate groups: {desc}"
+            )
+        self._cells = tuple(parsed)
+        self.hull = hull
+        self.name = name if name is not None else f"cells{list(self._cells)}"
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def from_shape(cls, name: str, hull: Hull = ROBOAT_HULL) -> "Platform":
+        """A named shape: one of :data:`SHAPES` (``single``, ``side_by_side``,
+        ``back_to_front``, ``L3``, ``square4``, ``line3``)."""
+        if name not in SHAPES:
+            raise PlatformError(
+                f"unknown shape {name!r}; allowed: {', '.join(SHAPES)} (or give cells)"
+            )
+        return cls(SHAPES[name], hull=hull, name=name)
+
+    @classmethod
+    def from_cells(cls, cells: Iterable[object], hull: Hull = ROBOAT_HULL,
+                   name: str | None = None) -> "Platform":
+        """Any valid set of latch-grid cells, e.g. ``[(0, 0), (1, 0), (1, 1)]``."""
+        return cls(cells, hull=hull, name=name)
+
+    def with_hull(self, cell: object) -> "Platform":
+        """The platform after a hull latches at ``cell`` (free and edge-adjacent)."""
+        c = _as_cell(cell, len(self._cells))
+        if c in self._cells:
+            raise PlatformError(f"cannot latch at {c}: the cell is occupied")
+        i, j = c
+        if not any(nb in self._cells for nb in ((i + 1, j), (i - 1, j), (i, j + 1), (i, j - 1))):
+            raise PlatformError(f"cannot latch at {c}: no edge-adjacent hull in {list(self._cells)}")
+        return Platform(self._cells + (c,), hull=self.hull)
+
+    def without_hull(self, index: int) -> "Platform":
+        """The platform after hull ``index`` (position in ``cells``) unlatches."""
+        if not isinstance(index, (int, np.integer)) or not 0 <= index < self.n_hulls:
+            raise PlatformError(f"hull index must be an integer in [0, {self.n_hulls - 1}] (got {index!r})")
+        if self.n_hulls == 1:
+            raise PlatformError("cannot unlatch the only hull of a platform")
+        cells = self._cells[:index] + self._cells[index + 1:]
+        return Platform(cells, hull=self.hull)
+
+    # ------------------------------------------------------------------ geometry
+    @property
+    def cells(self) -> tuple[tuple[int, int], ...]:
+        """Latch-grid cells in the given order."""
+        return self._cells
+
+    @property
+    def n_hulls(self) -> int:
+        """Number of hulls."""
+        return len(self._cells)
+
+    @property
+    def n_thrusters(self) -> int:
+        """Number of thrusters (4 per hull)."""
+        return self.n_hulls * self.hull.n_thrusters
+
+    @cached_property
+    def hull_centres(self) -> np.ndarray:
+        """Hull centres in the grid frame (metres), shape (n, 2)."""
+        c = np.array(self._cells, dtype=float)
+        return c * np.array([self.hull.length, self.hull.width])
+
+    @cached_property
+    def cm(self) -> np.ndarray:
+        """Centre of mass in the grid frame (metres), shape (2,)."""
+        return self.hull_centres.mean(axis=0)
+
+    @cached_property
+    def hull_offsets(self) -> np.ndarray:
+        """Hull centres from the platform CM in the body frame, shape (n, 2)."""
+        return self.hull_centres - self.cm
+
+    @cached_property
+    def thruster_positions(self) -> np.ndarray:
+        """Thruster positions from the CM, body frame, shape (4n, 2), hull by hull."""
+        tp = self.hull.thruster_positions
+        return (self.hull_offsets[:, None, :] + tp[None, :, :]).reshape(-1, 2)
+
+    @cached_property
+    def thruster_directions(self) -> np.ndarray:
+        """Unit push directions, body frame, shape (4n, 2), hull by hull."""
+        return np.tile(self.hull.thruster_directions, (self.n_hulls, 1))
+
+    @cached_property
+    def B(self) -> np.ndarray:
+        """Actuator configuration matrix (3, 4n): tau = B f (eq. 7, 15)."""
+        p, d = self.thruster_positions, self.thruster_directions
+        B = np.vstack([d[:, 0], d[:, 1], p[:, 0] * d[:, 1] - p[:, 1] * d[:, 0]])
+        B.setflags(write=False)
+        return B
+
+    @property
+    def f_max(self) -> np.ndarray:
+        """Per-thruster force limit (N), shape (4n,)."""
+        return np.full(self.n_thrusters, self.hull.f_max)
+
+    # ------------------------------------------------------------------ truth model
+    def _sum_hulls(self, diag: np.ndarray) -> np.ndarray:
+        out = np.zeros((3, 3))
+        for x, y in self.hull_offsets:
+            H = np.array([[1.0, 0.0, -y], [0.0, 1.0, x], [0.0, 0.0, 1.0]])
+            out += H.T @ np.diag(diag) @ H
+        return out
+
+    @cached_property
+    def mass_matrix(self) -> np.ndarray:
+        """Truth inertia M_p = sum_k H_k' diag(m11, m22, m33) H_k (3, 3)."""
+        M = self._sum_hulls(self.hull.mass)
+        M.setflags(write=False)
+        return M
+
+    @cached_property
+    def damping_matrix(self) -> np.ndarray:
+        """Truth linear damping D_p = sum_k H_k' diag(zeta) H_k (3, 3)."""
+        D = self._sum_hulls(self.hull.damping)
+        D.setflags(write=False)
+        return D
+
+    def coriolis(self, nu: np.ndarray) -> np.ndarray:
+        """Truth Coriolis-centripetal matrix C_p(nu) of M_p (3, 3)."""
+        return coriolis_matrix(self.mass_matrix, np.asarray(nu, dtype=float))
+
+    def outline(self) -> np.ndarray:
+        """Hull rectangles' corners from the CM, body frame, shape (n, 4, 2)."""
+        hl, hw = self.hull.length / 2, self.hull.width / 2
+        corners = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
+        return self.hull_offsets[:, None, :] + corners[None]
+
+    def __repr__(self) -> str:
+        return f"Platform(name={self.name!r}, cells={list(self._cells)})"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Platform) and other._cells == self._cells and other.hull is self.hull
+
+    def __hash__(self) -> int:
+        return hash(self._cells)
