@@ -37,6 +37,8 @@ def assert_kinematic_consistency(
 def _interior_times(ref: Reference, n: int, seed: int, margin: float = 1e-3) -> np.ndarray:
     """Random times away from segment joins (where r jumps) and the path ends."""
     rng = np.random.default_rng(seed)
+    if ref.end_time <= 2 * margin:  # a path shorter than the margins has no interior
+        return np.zeros(0)
     t = rng.uniform(margin, ref.end_time - margin, 4 * n)
     joins = np.array([seg.s0 for seg in ref.segments] + [ref.length]) / ref.speed
     far = np.min(np.abs(t[:, None] - joins[None, :]), axis=1) > margin

@@ -23,9 +23,9 @@ __all__ = ["BaselineController"]
 class BaselineController:
     """LOS guidance + PID, time-indexed like the LB-NMPC.
 
-    The along-track error drives surge (PI + speed feed-forward), the cross-track error
-    drives sway (PI) and, through a line-of-sight angle, the desired heading; heading is
-    held by a PID using the gyro for the derivative.
+    The along-track error drives surge (PI + speed feed-forward); the cross-track error
+    sets, through a line-of-sight angle, the desired heading, held by a PID that uses
+    the gyro for the derivative (and, with ``sway=True``, also drives sway by PI).
 
     Parameters
     ----------
@@ -39,15 +39,21 @@ class BaselineController:
         Closed-loop natural frequencies (rad/s) of surge, sway and heading loops.
     integral : float
         Integral gain as a fraction of the proportional gain (1/s).
+    sway : bool
+        Also close a PI loop on the cross-track error with the sway thrusters. The
+        classic LOS controller (default, False) steers with heading only.
     """
 
-    def __init__(self, platform: Platform, reference: Reference, lookahead: float = 1.0,
-                 bandwidth: tuple[float, float, float] = (0.8, 0.6, 1.0), integral: float = 0.05):
+    def __init__(self, platform: Platform, reference: Reference, lookahead: float = 0.5,
+                 bandwidth: tuple[float, float, float] = (0.8, 0.6, 1.0), integral: float = 0.05,
+                 sway: bool = False):
         if lookahead <= 0:
             raise ValueError(f"baseline lookahead must be > 0 m (got {lookahead})")
         self.platform = platform
         self.reference = reference
         self.lookahead = float(lookahead)
+        self.sway = bool(sway)
+        self._options = {"lookahead": lookahead, "bandwidth": bandwidth, "integral": integral, "sway": sway}
         n = platform.n_hulls
         h = platform.hull
         self._m = np.array([h.m11, h.m22, h.m33]) * n
@@ -63,7 +69,7 @@ class BaselineController:
 
     def set_platform(self, platform: Platform) -> None:
         """Switch to a new platform (after latch/unlatch)."""
-        self.__init__(platform, self.reference, self.lookahead)  # type: ignore[misc]
+        self.__init__(platform, self.reference, **self._options)  # type: ignore[misc]
 
     def step(self, t: float, y: np.ndarray) -> Command:
         """One sample: measurement ``y`` (eq. 10c) -> thruster forces."""
@@ -92,13 +98,13 @@ class BaselineController:
         # errors expressed in the body frame for surge/sway
         ca, sa = np.cos(psi - xr[2]), np.sin(psi - xr[2])
         f_along = -self._kp[0] * e_along - self._ki[0] * self._integ[0] + self._d[0] * xr[3]
-        f_cross = -self._kp[1] * e_cross - self._ki[1] * self._integ[1]
-        tau = np.array([
-            ca * f_along + sa * f_cross,
-            -sa * f_along + ca * f_cross,
-            self._kp[2] * e_psi + self._ki[2] * self._integ[2] + self._kd_yaw * (xr[5] - r)
-            + self._d[2] * xr[5],
-        ])
+        f_cross = (-self._kp[1] * e_cross - self._ki[1] * self._integ[1]) if self.sway else 0.0
+        yaw = (self._kp[2] * e_psi + self._ki[2] * self._integ[2] + self._kd_yaw * (xr[5] - r)
+               + self._d[2] * xr[5])
+        if self.sway:  # fully actuated: push along and across the path in the body frame
+            tau = np.array([ca * f_along + sa * f_cross, -sa * f_along + ca * f_cross, yaw])
+        else:  # classic LOS: surge along the hull, steer with heading
+            tau = np.array([f_along, 0.0, yaw])
         tau = np.clip(tau, -40.0, 40.0)
         res = self.allocator.allocate(tau)
         elapsed = time.perf_counter() - t0

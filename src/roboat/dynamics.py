@@ -194,6 +194,7 @@ def cvdm_rhs_sym(x: Any, tau: Any, p: Any, hull: Hull = ROBOAT_HULL,
                  learn: str | ParameterSet = "alpha", current: Any = None) -> Any:
     """Controller model, CasADi (SX or MX) expression of shape (6, 1)."""
     pset = parameter_set(learn)
+    p = _as_param(p)
     return ca.vertcat(*_cvdm(x, tau, p, hull, pset, ca, current))
 
 
@@ -212,7 +213,14 @@ def hold_thrust_sym(nu: Any, p: Any, hull: Hull = ROBOAT_HULL,
                     learn: str | ParameterSet = "alpha") -> Any:
     """CasADi version of :func:`hold_thrust`."""
     pset = parameter_set(learn)
+    p = _as_param(p)
     return ca.vertcat(*_hold([nu[0], nu[1], nu[2]], p, hull, pset))
+
+
+def _as_param(p: Any) -> Any:
+    if isinstance(p, (ca.SX, ca.MX, ca.DM)):
+        return p
+    return np.atleast_1d(np.asarray(p, dtype=float))
 
 
 def _hold(nu: list[Any], p: Any, hull: Hull, pset: ParameterSet) -> list[Any]:

@@ -19,7 +19,11 @@ from .platform import Platform
 from .reference import Reference
 from .sim.runner import Command
 
-__all__ = ["LBNMPC"]
+__all__ = ["LBNMPC", "DEFAULT_PROCESS_NOISE"]
+
+DEFAULT_PROCESS_NOISE = (0.005, 0.005, 0.005, 0.02, 0.02, 0.02)
+"""Per-sample sigma of the NMHE's process noise: lets a model that one alpha cannot make
+exact (multi-hull platforms) fit the data without biasing the state estimate."""
 
 
 class LBNMPC:
@@ -48,14 +52,17 @@ class LBNMPC:
         NMPC input reference (``"zero"`` is the paper's literal cost).
     sigma : sequence of 4 float
         NMHE measurement sigma (E, N, psi, r).
-    process_noise : sequence of 6 float, optional
-        NMHE process-noise sigma per sample; None = none (paper).
+    process_noise : sequence of 6 float, "default" or None
+        NMHE process-noise sigma per sample of (E, N, psi, u, v, r). ``"default"`` is
+        :data:`DEFAULT_PROCESS_NOISE`; ``None`` is the paper's exact-model NMHE.
     tau_max : float
         NMPC bound on |tau_i| (40).
     area, speed_limits : optional
         Soft state bounds of the NMPC (operating area X, speed set V).
     integrator_steps : int
         RK4 steps per sample interval in both models.
+    alpha_arrival_var : float or sequence, optional
+        NMHE arrival variance of the learned parameters (paper: 0.25).
     """
 
     def __init__(self, platform: Platform, reference: Reference, *, dt: float = 0.2,
@@ -63,16 +70,23 @@ class LBNMPC:
                  alpha0: float | Sequence[float] | None = None, freeze_alpha: bool = False,
                  weights: str | Weights = "tuned", input_reference: str = "hold",
                  sigma: Sequence[float] = PAPER_SIGMA,
-                 process_noise: Sequence[float] | None = None, tau_max: float = 40.0,
+                 process_noise: Sequence[float] | None | str = "default", tau_max: float = 40.0,
                  area: Sequence[float] | None = None,
-                 speed_limits: Sequence[float] | None = None, integrator_steps: int = 1):
+                 speed_limits: Sequence[float] | None = None, integrator_steps: int = 1,
+                 alpha_arrival_var: Sequence[float] | float | None = None):
         self.platform = platform
         self.reference = reference
         self.dt = float(dt)
+        if isinstance(process_noise, str):
+            if process_noise != "default":
+                raise ValueError(f"process_noise must be 'default', None or 6 sigmas (got {process_noise!r})")
+            process_noise = DEFAULT_PROCESS_NOISE
         p_init = None if alpha0 is None else np.atleast_1d(np.asarray(alpha0, dtype=float))
         self.mhe = NMHE(platform.hull, N=horizon, Ts=dt, learn=learn, sigma=sigma,
                         process_noise=process_noise, p_init=p_init, fixed_params=freeze_alpha,
-                        integrator_steps=integrator_steps)
+                        integrator_steps=integrator_steps,
+                        param_arrival_var=None if alpha_arrival_var is None
+                        else np.atleast_1d(np.asarray(alpha_arrival_var, dtype=float)))
         self.mpc = NMPC(platform.hull, N=horizon, Ts=dt, learn=learn, weights=weights,
                         input_reference=input_reference, tau_max=tau_max, area=area,
                         speed_limits=speed_limits, integrator_steps=integrator_steps)

@@ -60,6 +60,9 @@ class NMHE:
         Keep the parameters at ``p_init`` (frozen-alpha comparison).
     integrator_steps : int
         RK4 steps per interval.
+    param_arrival_var : sequence of float, optional
+        Arrival variances of the parameters (default: the parameter set's, 0.25 for
+        alpha as in eq. 22). Smaller values give a smoother, slower estimate.
     """
 
     def __init__(self, hull: Hull = ROBOAT_HULL, N: int = 15, Ts: float = 0.2,
@@ -67,7 +70,7 @@ class NMHE:
                  arrival_var: Sequence[float] = PAPER_ARRIVAL_VAR,
                  process_noise: Sequence[float] | None = None,
                  p_init: Sequence[float] | None = None, fixed_params: bool = False,
-                 integrator_steps: int = 1):
+                 integrator_steps: int = 1, param_arrival_var: Sequence[float] | None = None):
         if int(N) != N or N < 1:
             raise ValueError(f"NMHE horizon N must be an integer >= 1 (got {N!r})")
         if not Ts > 0:
@@ -80,7 +83,10 @@ class NMHE:
         if sigma.shape != (_NY,) or np.any(sigma <= 0):
             raise ValueError(f"NMHE sigma must be 4 positive numbers for E, N, psi, r (got {sigma})")
         self.w_meas = 1.0 / sigma
-        arr = np.concatenate([np.asarray(arrival_var, float), np.asarray(self.pset.arrival_var)])
+        pvar = np.asarray(self.pset.arrival_var if param_arrival_var is None else param_arrival_var, float)
+        if pvar.shape != (npar,) or np.any(~(pvar > 0)):
+            raise ValueError(f"param_arrival_var must be {npar} numbers > 0 for {self.pset.names} (got {pvar})")
+        arr = np.concatenate([np.asarray(arrival_var, float), pvar])
         self.w_arrival = np.sqrt(1.0 / arr)
         self.p_init = np.asarray(self.pset.default if p_init is None else p_init, dtype=float)
         if self.p_init.shape != (npar,):

@@ -164,8 +164,8 @@ class RunResult:
             arr = getattr(self, sig)
             for i, n in enumerate(names):
                 cols[n] = arr[:, i]
+        names = list(self.meta.get("alpha_names") or [])
         for i in range(self.alpha.shape[1]):
-            names = self.meta.get("alpha_names") or []
             cols[names[i] if i < len(names) else f"p{i}"] = self.alpha[:, i]
         for i in range(self.forces.shape[1]):
             cols[f"f{i + 1}"] = self.forces[:, i]
@@ -215,7 +215,10 @@ class RunResult:
         except ImportError:
             pass
         _write_json(d / "metrics.json", self.metrics())
-        _write_json(d / "meta.json", self.meta)
+        n_p = self.alpha.shape[1]
+        alpha_names = list(self.meta.get("alpha_names") or [])
+        alpha_names = alpha_names[:n_p] + [f"p{i}" for i in range(len(alpha_names), n_p)]
+        _write_json(d / "meta.json", {**self.meta, "alpha_names": alpha_names, "counters": self.counters})
         return d
 
     @classmethod

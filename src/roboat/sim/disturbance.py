@@ -44,7 +44,7 @@ class Waves:
         self.omega = w0 * (1.0 + 0.3 * (rng.random(int(components)) - 0.5))
         self.phase = rng.random(int(components)) * 2 * np.pi
         self.phase_yaw = rng.random(int(components)) * 2 * np.pi
-        self.weights = np.full(int(components), 1.0 / np.sqrt(components))
+        self.weights = np.full(int(components), 1.0 / int(components))  # |sum| <= 1: amplitude is the peak
         self.amplitude = float(amplitude)
         self.direction = float(direction)
         self.yaw_arm = float(yaw_arm)

@@ -59,8 +59,9 @@ class Plant:
         self.set_platform(platform)
 
     # ------------------------------------------------------------------ configuration
-    def set_platform(self, platform: Platform, keep_failures: bool = False) -> None:
-        """Change the platform (latch / unlatch); the CM state is kept."""
+    def set_platform(self, platform: Platform) -> None:
+        """Change the platform (latch / unlatch); the state of the CM is kept and every
+        thruster of the new platform starts working."""
         self.platform = platform
         self._B = np.array(platform.B)
         self._M = np.array(platform.mass_matrix)

@@ -1,0 +1,284 @@
+"""Command-line interface: ``roboat run``, ``roboat shapes``, ``roboat paper``.
+
+Bad input (a missing or invalid scenario, a bad option) prints ``roboat: error: ...``
+and exits with status 2; a run that fails or is interrupted part-way still saves what
+it has and exits with 1 (130 for Ctrl-C).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+from . import __version__
+from .platform import SHAPES, PlatformError
+
+__all__ = ["main", "build_parser", "ascii_platform"]
+
+_PROG = "roboat"
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+class _UsageError(Exception):
+    """Bad input from the user: reported as ``roboat: error: ...`` with exit status 2."""
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number > 0 (got {text!r})") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a number > 0 (got {text!r})")
+    return v
+
+
+def _int_at_least(lo: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {lo} (got {text!r})") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {lo} (got {text!r})")
+        return v
+    parse.__name__ = f"integer >= {lo}"
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``roboat`` command (all subcommands)."""
+    p = argparse.ArgumentParser(
+        prog=_PROG,
+        description="Learning-based NMPC for reconfigurable autonomous boats: simulate "
+                    "latched Roboat platforms tracking a path with LB-NMPC or a baseline.",
+        epilog="Run 'roboat COMMAND --help' for the options of a command. Exit status: 0 ok, "
+               "1 run failed (results still saved), 2 bad input, 130 interrupted.")
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", title="commands")
+
+    run = sub.add_parser(
+        "run", help="simulate one scenario file and save its results",
+        description="Load a TOML scenario (see examples/*.toml and the roboat.scenario "
+                    "docstring for every key), run it in closed loop with a progress bar on "
+                    "stderr, print the metrics, and write metrics.json, meta.json, "
+                    "timeseries.csv and plots (path.png, error.png) to the output directory.")
+    run.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file")
+    run.add_argument("--out", metavar="DIR", default=None,
+                     help="output directory (default: runs/<scenario name>)")
+    run.add_argument("--seed", type=_int_at_least(0), metavar="S",
+                     help="override the scenario's seed (integer >= 0)")
+    run.add_argument("--duration", type=_positive_float, metavar="T",
+                     help="override the simulated duration in seconds (> 0)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar or metrics table")
+    run.add_argument("--no-plots", action="store_true", help="do not write plots")
+
+    shapes = sub.add_parser(
+        "shapes", help="list the named platform shapes",
+        description="List the named platform shapes usable as [platform] shape = \"...\": "
+                    "their latch-grid cells (i forward, j to port), hull counts and a "
+                    "drawing (bow up, port to the left, one [] per hull).")
+    shapes.add_argument("--no-drawing", action="store_true", help="omit the ASCII drawings")
+
+    paper = sub.add_parser(
+        "paper", help="reproduce the paper's experiments",
+        description="Run the paper's experiment set (roboat.experiments.run_paper: the "
+                    "paper's platforms with LB-NMPC and the baseline, repeated over seeds) "
+                    "and write its results to the output directory.")
+    paper.add_argument("--reps", type=_int_at_least(1), default=10, metavar="N",
+                       help="repetitions per configuration (default: 10)")
+    paper.add_argument("--out", metavar="DIR", default="paper_out",
+                       help="output directory (default: paper_out)")
+    paper.add_argument("--seed", type=_int_at_least(0), default=0, metavar="S",
+                       help="base seed (default: 0)")
+    paper.add_argument("--quick", action="store_true",
+                       help="short runs for a fast smoke test (not the paper's numbers)")
+    paper.add_argument("--quiet", action="store_true", help="no progress output")
+    return p
+
+
+# ----------------------------------------------------------------------------- helpers
+def ascii_platform(cells: Sequence[Sequence[int]]) -> list[str]:
+    """Rows of a drawing of latch-grid ``cells``: bow up, port to the left, ``[]`` a hull."""
+    occupied = {(int(i), int(j)) for i, j in cells}
+    i_lo, i_hi = min(i for i, _ in occupied), max(i for i, _ in occupied)
+    j_lo, j_hi = min(j for _, j in occupied), max(j for _, j in occupied)
+    return ["".join("[]" if (i, j) in occupied else " ." for j in range(j_hi, j_lo - 1, -1))
+            for i in range(i_hi, i_lo - 1, -1)]
+
+
+class _ProgressBar:
+    """A text percentage bar on a stream (redrawn in place on a terminal)."""
+
+    def __init__(self, stream: TextIO, label: str, width: int = 30) -> None:
+        self.stream, self.label, self.width = stream, label, width
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self.last = -1
+
+    def __call__(self, fraction: float) -> None:
+        pct = int(100 * min(max(fraction, 0.0), 1.0))
+        step = 1 if self.tty else 25  # a log file gets a line every 25 %
+        if pct == self.last or (pct % step and pct != 100):
+            return
+        self.last = pct
+        n = pct * self.width // 100
+        bar = f"{self.label} [{'#' * n}{'.' * (self.width - n)}] {pct:3d}%"
+        self.stream.write(("\r" + bar) if self.tty else bar + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty and self.last >= 0:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return "-" if v is None else str(v)
+
+
+def _print_metrics(metrics: dict[str, Any], out: TextIO) -> None:
+    """A two-column table; per-phase timings are left to metrics.json."""
+    rows = [(k, _fmt(v)) for k, v in metrics.items()
+            if not re.search(r"_ms_(median|p99|max)$", k) or k.startswith(("step_", "total_"))]
+    width = max(len(k) for k, _ in rows)
+    out.write(f"{'metric':<{width}}  value\n{'-' * width}  {'-' * 12}\n")
+    for k, v in rows:
+        out.write(f"{k:<{width}}  {v}\n")
+
+
+def _safe_name(name: str) -> str:
+    return re.sub(r"[^\w.-]+", "_", name).strip("._") or "run"
+
+
+# ----------------------------------------------------------------------------- commands
+def _cmd_shapes(args: argparse.Namespace) -> int:
+    out = sys.stdout
+    out.write("Named platform shapes (cells are (i, j): i forward, j to port; "
+              "drawings bow up, port left):\n")
+    for name, cells in SHAPES.items():
+        out.write(f"\n{name}: {len(cells)} hull{'s' if len(cells) != 1 else ''}, "
+                  f"cells {[list(c) for c in cells]}\n")
+        if not args.no_drawing:
+            for row in ascii_platform(cells):
+                out.write(f"    {row}\n")
+    return EXIT_OK
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from . import scenario as sc_mod
+
+    sc = sc_mod.load_scenario(Path(args.scenario))  # ScenarioError is a ValueError: exit 2
+    if args.seed is not None:
+        sc = replace(sc, seed=args.seed)
+    if args.duration is not None:
+        sc = replace(sc, duration=args.duration)
+    out_dir = Path(args.out) if args.out else Path("runs") / _safe_name(sc.name)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise _UsageError(f"--out {str(out_dir)!r} exists and is not a directory")
+    reference = sc.build_reference()
+    duration = sc.duration if sc.duration is not None else reference.end_time
+    if not args.quiet:
+        where = sc.platform.shape or f"cells {[list(c) for c in sc.platform.cells or ()]}"
+        sys.stderr.write(f"{_PROG}: {sc.name}: {sc.controller.kind} on {where}, "
+                         f"{sc.path.kind} path, {duration:g} s simulated, seed {sc.seed}\n")
+    bar = None if args.quiet else _ProgressBar(sys.stderr, sc.name)
+    try:
+        result = sc_mod.simulate(sc, progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    try:
+        result.save(out_dir)
+    except OSError as exc:
+        raise _UsageError(f"cannot write results to {str(out_dir)!r}: {exc}") from None
+    written = [out_dir / n for n in ("metrics.json", "meta.json", "timeseries.csv")]
+    if not args.no_plots:
+        written += _plots(result, reference, out_dir)
+    if not args.quiet:
+        _print_metrics(result.metrics(), sys.stdout)
+    sys.stdout.write(f"results written to {out_dir} ({', '.join(p.name for p in written)})\n")
+    if result.completed:
+        return EXIT_OK
+    err = result.meta.get("error") or "the run ended early"
+    t_end = float(result.t[-1]) if result.n_samples else 0.0
+    sys.stderr.write(f"{_PROG}: error: run stopped at t = {t_end:g} s of {duration:g} s: {err} "
+                     f"(partial results saved)\n")
+    return EXIT_INTERRUPTED if result.meta.get("interrupted") else EXIT_FAILED
+
+
+def _plots(result: Any, reference: Any, out_dir: Path) -> list[Path]:
+    try:
+        from . import plots
+
+        return [Path(p) for p in plots.plot_run(result, reference, out_dir)]
+    except Exception as exc:  # noqa: BLE001 - plots are optional; the data is saved
+        sys.stderr.write(f"{_PROG}: warning: plots skipped ({type(exc).__name__}: {exc})\n")
+        return []
+
+
+def _cmd_paper(args: argparse.Namespace) -> int:
+    try:
+        from . import experiments
+    except ImportError as exc:
+        sys.stderr.write(f"{_PROG}: error: the paper experiments are not available ({exc})\n")
+        return EXIT_FAILED
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise _UsageError(f"--out {str(out)!r} exists and is not a directory")
+    summary = experiments.run_paper(reps=args.reps, seed=args.seed, out=out,
+                                    progress=not args.quiet, quick=args.quick)
+    sys.stdout.write(f"paper results written to {out}/\n")
+    if isinstance(summary, dict):
+        for k, v in summary.items():
+            if isinstance(v, (str, int, float, bool, Path)) or v is None:
+                sys.stdout.write(f"  {k}: {_fmt(v)}\n")
+    return EXIT_OK
+
+
+_COMMANDS = {"run": _cmd_run, "shapes": _cmd_shapes, "paper": _cmd_paper}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``roboat`` command.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments without the program name (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status: 0 success, 1 the run failed part-way (results saved), 2 bad input,
+        130 interrupted by Ctrl-C. ``--help``, ``--version`` and argparse usage errors
+        raise ``SystemExit`` (0, 0 and 2) as argparse does.
+    """
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    try:
+        return _COMMANDS[args.command](args)
+    except KeyboardInterrupt:
+        sys.stderr.write(f"\n{_PROG}: interrupted\n")
+        return EXIT_INTERRUPTED
+    except (_UsageError, PlatformError, ValueError, OSError) as exc:
+        sys.stderr.write(f"{_PROG}: error: {exc}\n")
+        return EXIT_USAGE
+    except Exception as exc:  # noqa: BLE001 - never show a traceback to the user
+        sys.stderr.write(f"{_PROG}: error: unexpected {type(exc).__name__}: {exc}\n")
+        return EXIT_FAILED
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

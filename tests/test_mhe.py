@@ -1,0 +1,99 @@
+"""NMHE: learns alpha from CVDM data, filters noise, unwraps heading, predicts through gaps."""
+
+import numpy as np
+import pytest
+
+from roboat.dynamics import cvdm_rhs, rk4
+from roboat.mhe import NMHE
+
+
+def _rich_tau(k):
+    return np.array([15 * np.sin(0.31 * k) + 12, 8 * np.cos(0.17 * k), 4 * np.sin(0.23 * k + 1)])
+
+
+def _simulate(mhe, alpha, n, rng=None, psi0=0.3, sigma=(0.05, 0.05, 0.07, 0.01), hook=None):
+    x = np.array([0.0, 0.0, psi0, 0.0, 0.0, 0.0])
+    y0 = np.array([x[0], x[1], x[2], x[5]])
+    mhe.initialize(y0)
+    truth, est, meas = [], [], []
+    for k in range(n):
+        y = np.array([x[0], x[1], x[2], x[5]])
+        if rng is not None:
+            y = y + rng.normal(0, sigma)
+        y[2] = np.pi - np.mod(np.pi - y[2], 2 * np.pi)  # sensors give wrapped heading
+        if hook is not None:
+            y = hook(k, y)
+        xh, ph = mhe.feedback(y)
+        truth.append(x.copy()), est.append(np.concatenate([xh, ph])), meas.append(y)
+        tau = _rich_tau(k)
+        mhe.prepare(tau)
+        x = rk4(lambda a, b: cvdm_rhs(a, b, alpha), x, tau, 0.2, 10)
+    return np.array(truth), np.array(est), np.array(meas)
+
+
+@pytest.mark.parametrize("alpha", [0.5, 1.0, 2.0, 3.0, 5.0])
+def test_alpha_converges_within_2_percent_on_noise_free_data(alpha):
+    mhe = NMHE()
+    truth, est, _ = _simulate(mhe, alpha, 120)
+    assert abs(est[-1, 6] - alpha) / alpha < 0.02
+    # and the state estimate is then exact too
+    np.testing.assert_allclose(est[-1, :6], truth[-1], atol=1e-3)
+
+
+def test_noisy_estimates_stay_in_bounds_and_beat_the_raw_position():
+    rng = np.random.default_rng(42)
+    mhe = NMHE()
+    truth, est, meas = _simulate(mhe, 2.0, 300, rng=rng)
+    assert np.all(est[:, 6] >= 0.25 - 1e-9) and np.all(est[:, 6] <= 10 + 1e-9)
+    settle = slice(50, None)
+    err_est = np.hypot(*(est[settle, :2] - truth[settle, :2]).T).mean()
+    err_raw = np.hypot(*(meas[settle, :2] - truth[settle, :2]).T).mean()
+    assert err_est < 0.8 * err_raw, (err_est, err_raw)
+    # alpha is learned from noisy data too (paper: noisy but around the value)
+    assert abs(np.mean(est[-100:, 6]) - 2.0) < 0.4
+
+
+def test_heading_is_unwrapped_through_pi():
+    mhe = NMHE()
+    # start just below +pi and turn left: the wrapped measurement jumps to -pi
+    truth, est, meas = _simulate(mhe, 1.0, 80, psi0=np.pi - 0.2)
+    assert np.ptp(meas[:, 2]) > 5.0  # the sensor wrapped
+    assert np.all(np.abs(np.diff(est[:, 2])) < 0.5)  # the estimate did not
+    np.testing.assert_allclose(est[:, 2], truth[:, 2], atol=1e-2)
+
+
+def test_missing_measurements_are_predicted_through():
+    def dropout(k, y):
+        return np.full(4, np.nan) if 60 <= k < 70 else y
+
+    mhe = NMHE()
+    truth, est, _ = _simulate(mhe, 2.0, 90, hook=dropout)
+    assert mhe.dropped_measurements == 10
+    assert np.all(np.isfinite(est))
+    # a 2 s gap on an exact model: the prediction stays on the truth
+    assert np.hypot(*(est[69, :2] - truth[69, :2])) < 0.02
+
+
+def test_window_grows_from_the_first_sample():
+    mhe = NMHE(N=15)
+    x_first = None
+    truth, est, _ = _simulate(mhe, 1.0, 5)
+    # with only 5 samples the estimate already follows the data (no 15-sample wait)
+    np.testing.assert_allclose(est[-1, :3], truth[-1, :3], atol=1e-3)
+
+
+def test_frozen_parameters_stay_fixed():
+    mhe = NMHE(fixed_params=True, p_init=[1.0])
+    _, est, _ = _simulate(mhe, 3.0, 40)
+    np.testing.assert_allclose(est[:, 6], 1.0)
+
+
+def test_bad_options_are_rejected_with_the_field_name():
+    with pytest.raises(ValueError, match="sigma"):
+        NMHE(sigma=(0.05, 0.05, 0.07))
+    with pytest.raises(ValueError, match="p_init"):
+        NMHE(p_init=[20.0])
+    with pytest.raises(ValueError, match="learn"):
+        NMHE(learn="beta")
+    with pytest.raises(ValueError, match="horizon N"):
+        NMHE(N=0)
