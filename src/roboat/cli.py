@@ -236,11 +236,16 @@ def _cmd_paper(args: argparse.Namespace) -> int:
         raise _UsageError(f"--out {str(out)!r} exists and is not a directory")
     summary = experiments.run_paper(reps=args.reps, seed=args.seed, out=out,
                                     progress=not args.quiet, quick=args.quick)
-    sys.stdout.write(f"paper results written to {out}/\n")
-    if isinstance(summary, dict):
-        for k, v in summary.items():
-            if isinstance(v, (str, int, float, bool, Path)) or v is None:
-                sys.stdout.write(f"  {k}: {_fmt(v)}\n")
+    table = out / "summary.md"
+    if not args.quiet and table.is_file():
+        sys.stdout.write(table.read_text() + "\n")
+    files = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+    sys.stdout.write(f"paper results written to {out} ({', '.join(files)})\n")
+    failures = summary.get("failures") if isinstance(summary, dict) else None
+    if failures:
+        sys.stderr.write(f"{_PROG}: error: {len(failures)} run(s) failed or stopped early; "
+                         f"see 'failures' in {out / 'metrics.json'}\n")
+        return EXIT_FAILED
     return EXIT_OK
 
 

@@ -6,7 +6,9 @@ with the paper's sensor noise, N repetitions each, for LB-NMPC and its compariso
 * ``lbnmpc``: the default LB-NMPC (tuned weights, hold-thrust input reference,
   NMHE with a small process-noise term).
 * ``lbnmpc_frozen``: the same with alpha frozen at 1 (no learning).
-* ``baseline``: LOS guidance + PID with minimum-energy allocation.
+* ``baseline``: LOS guidance + PID surge/heading with bounded minimum-energy allocation.
+* ``baseline_sway``: the same plus a PI loop on cross-track error through the sway
+  thrusters (a fully actuated PID given the hull count for its feed-forward).
 * ``lbnmpc_paper``: the paper's formulation as printed: weights (26), tau_ref = 0,
   NMHE without process noise.
 * ``lbnmpc_no_pn``: the default without the NMHE process noise (the paper's NMHE with
@@ -45,6 +47,7 @@ CONTROLLERS: dict[str, dict[str, Any]] = {
     "lbnmpc": {"kind": "lbnmpc"},
     "lbnmpc_frozen": {"kind": "lbnmpc", "freeze_alpha": True},
     "baseline": {"kind": "baseline"},
+    "baseline_sway": {"kind": "baseline", "sway": True},
     "lbnmpc_paper": {"kind": "lbnmpc", "weights": "paper", "input_reference": "zero",
                      "process_noise": None},
     "lbnmpc_no_pn": {"kind": "lbnmpc", "process_noise": None},
@@ -58,7 +61,7 @@ def _controller(spec: dict[str, Any], platform: Platform, reference: Racetrack) 
     if kind == "baseline":
         from .baseline import BaselineController
 
-        return BaselineController(platform, reference)
+        return BaselineController(platform, reference, **opts)
     from .lbnmpc import LBNMPC
 
     return LBNMPC(platform, reference, **opts)

@@ -118,7 +118,21 @@ def _linearisation_function(ocp: LsqOcp) -> ca.Function:
         names.append("P0")
         outs += [r0, ca.jacobian(r0, X[:, 0])]
         onames += ["r0", "J0"]
-    return ca.Function(f"{ocp.name}_lin", ins, outs, names, onames)
+    flat = ca.vertcat(*[ca.vec(o) for o in outs])
+    return ca.Function(f"{ocp.name}_lin", ins, [flat], names, ["all"])
+
+
+def _output_layout(ocp: LsqOcp, nr: int, nrN: int, nr0: int) -> list[tuple[int, int, tuple[int, int]]]:
+    """(start, stop, (rows, cols)) of each block in the flat linearisation output."""
+    nx, nu, N = ocp.nx, ocp.nu, ocp.N
+    shapes = [(nx, nx * N), (nx, nu * N), (nx, N), (nr, N), (nr, nx * N), (nr, nu * N), (nrN, 1), (nrN, nx)]
+    if ocp.initial_residual is not None:
+        shapes += [(nr0, 1), (nr0, nx)]
+    out, k = [], 0
+    for r, c in shapes:
+        out.append((k, k + r * c, (r, c)))
+        k += r * c
+    return out
 
 
 class RtiSolver:
@@ -142,10 +156,18 @@ class RtiSolver:
         Timings and QP status of the last sample.
     """
 
-    def __init__(self, ocp: LsqOcp, lin_function: ca.Function | None = None):
+    def __init__(self, ocp: LsqOcp, compiled: bool = True):
+        from .codegen import compile_function
+
         self.ocp = ocp
         nx, nu, N = ocp.nx, ocp.nu, ocp.N
-        self._lin = lin_function if lin_function is not None else _linearisation_function(ocp)
+        self._lin, self.backend = compile_function(_linearisation_function(ocp), enabled=compiled)
+        z, u = ca.SX.sym("z", nx), ca.SX.sym("u", nu)
+        pp = ca.SX.sym("p", ocp.n_p)
+        nr = int(ocp.stage_residual(z, u, pp).shape[0])
+        nrN = int(ocp.terminal_residual(z, pp).shape[0])
+        nr0 = int(ocp.initial_residual(z, ca.SX.sym("p0", ocp.n_p0)).shape[0]) if ocp.initial_residual else 0
+        self._layout = _output_layout(ocp, nr, nrN, nr0)
         self._F = ocp.dynamics
         self.x = np.zeros((N + 1, nx))
         self.u = np.zeros((N, nu))
@@ -166,6 +188,16 @@ class RtiSolver:
         self._prepared = False
         self._dual: np.ndarray | None = None
         self.n_failures = 0
+        # input-rate residual W (u_k - u_{k-1}): a constant block of the stacked Jacobian
+        self._D_du = self._W_du = None
+        if ocp.du_weight is not None and nu:
+            W = np.asarray(ocp.du_weight, dtype=float)
+            D = np.zeros((N * nu, nx + N * nu))
+            for k in range(N):
+                D[k * nu:(k + 1) * nu, nx + k * nu: nx + (k + 1) * nu] = np.diag(W)
+                if k > 0:
+                    D[k * nu:(k + 1) * nu, nx + (k - 1) * nu: nx + k * nu] = -np.diag(W)
+            self._D_du, self._W_du = D, W
         # preallocated condensing storage
         self._G = np.zeros((N + 1, nx, nx + N * nu))
         self._g = np.zeros((N + 1, nx))
@@ -179,17 +211,17 @@ class RtiSolver:
         args = [self.x.T, self.u.T, self.p.T]
         if ocp.initial_residual is not None:
             args.append(self.p0)
-        out = self._lin.call(args)
-        A = np.asarray(out[0]).reshape(nx, N, nx, order="F").transpose(1, 0, 2) if N else None
-        A = np.asarray(out[0]).T.reshape(N, nx, nx).transpose(0, 2, 1)
-        Bm = np.asarray(out[1]).T.reshape(N, nu, nx).transpose(0, 2, 1)
-        c = np.asarray(out[2]).T  # (N, nx)
-        r = np.asarray(out[3]).T  # (N, nr)
+        flat = np.asarray(self._lin(*args)).ravel()
+        out = [flat[a:b].reshape(shape, order="F") for a, b, shape in self._layout]
+        A = out[0].T.reshape(N, nx, nx).transpose(0, 2, 1)
+        Bm = out[1].T.reshape(N, nu, nx).transpose(0, 2, 1)
+        c = out[2].T  # (N, nx)
+        r = out[3].T  # (N, nr)
         nr = r.shape[1]
-        Jx = np.asarray(out[4]).T.reshape(N, nx, nr).transpose(0, 2, 1)
-        Ju = np.asarray(out[5]).T.reshape(N, nu, nr).transpose(0, 2, 1)
-        rN = np.asarray(out[6]).ravel()
-        JN = np.asarray(out[7])
+        Jx = out[4].T.reshape(N, nx, nr).transpose(0, 2, 1)
+        Ju = out[5].T.reshape(N, nu, nr).transpose(0, 2, 1)
+        rN = out[6].ravel()
+        JN = out[7]
         # condensing: dx_k = G_k [dx0; du] + g_k
         G, g = self._G, self._g
         G.fill(0.0)
@@ -209,22 +241,16 @@ class RtiSolver:
         blocks_r = [rs.ravel(), rN + JN @ g[N]]
         self._row_N = slice(N * nr, N * nr + rN.shape[0])
         if ocp.initial_residual is not None:
-            r0 = np.asarray(out[8]).ravel()
-            J0 = np.asarray(out[9])
+            r0 = out[8].ravel()
+            J0 = out[9]
             blocks_J.append(J0 @ G[0])
             blocks_r.append(r0)
-        if ocp.du_weight is not None and nu:
-            W = np.asarray(ocp.du_weight, dtype=float)
-            D = np.zeros((N * nu, ncol))
-            dr = np.zeros(N * nu)
-            for k in range(N):
-                D[k * nu:(k + 1) * nu, nx + k * nu: nx + (k + 1) * nu] = np.diag(W)
-                if k > 0:
-                    D[k * nu:(k + 1) * nu, nx + (k - 1) * nu: nx + k * nu] = -np.diag(W)
-                    dr[k * nu:(k + 1) * nu] = W * (self.u[k] - self.u[k - 1])
-                else:
-                    dr[:nu] = W * (self.u[0] - self.u_prev)
-            blocks_J.append(D)
+        if self._D_du is not None:
+            W = self._W_du
+            dr = np.empty(N * nu)
+            dr[:nu] = W * (self.u[0] - self.u_prev)
+            dr[nu:] = (W * (self.u[1:] - self.u[:-1])).ravel()
+            blocks_J.append(self._D_du)
             blocks_r.append(dr)
         J = np.vstack(blocks_J)
         rho = np.concatenate(blocks_r)

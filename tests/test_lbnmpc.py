@@ -1,0 +1,83 @@
+"""Closed-loop LB-NMPC on the truth plant with paper noise (fixed seeds, real metrics)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from roboat import Platform, Racetrack, Waypoints
+from roboat.experiments import run_one, run_paper
+from roboat.lbnmpc import LBNMPC
+from roboat.sim import Plant, Sensors, run_closed_loop
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def l3_runs():
+    return {c: run_one("L3", c, seed=3) for c in ("lbnmpc", "lbnmpc_frozen")}
+
+
+def test_l3_learning_tracks_within_5cm_and_learns_alpha(l3_runs):
+    m = l3_runs["lbnmpc"].metrics()
+    assert m["completed"]
+    assert m["mean_error_m"] < 0.05
+    assert 2.0 < m["alpha_mean_last"] < 4.0  # three hulls: between surge (3) and yaw values
+    assert 0.25 <= m["alpha_min"] and m["alpha_max"] <= 10.0
+    assert m["nonfinite_commands"] == 0 and m["max_abs_force_N"] <= 35.0
+    assert m["mean_estimation_error_m"] < m["mean_measurement_error_m"]
+
+
+def test_learning_beats_frozen_alpha_on_l3(l3_runs):
+    e_learn = l3_runs["lbnmpc"].metrics()["mean_error_m"]
+    e_frozen = l3_runs["lbnmpc_frozen"].metrics()["mean_error_m"]
+    assert e_frozen > 3 * e_learn
+
+
+def test_paper_literal_cost_lags_behind():
+    """tau_ref = 0 with the paper's weights follows a moving reference far behind."""
+    res = run_one("single", "lbnmpc_paper", seed=0, duration=40.0)
+    good = run_one("single", "lbnmpc", seed=0, duration=40.0)
+    assert res.metrics()["final_error_m"] > 10 * good.metrics()["final_error_m"]
+
+
+def test_any_platform_path_and_current():
+    """A custom 4-hull shape on a waypoint path in a current: stays on the path."""
+    platform = Platform.from_cells([(0, 0), (1, 0), (1, 1), (2, 1)])
+    ref = Waypoints([[0, 0], [4, 0], [4, 3], [0, 3]], corner_radius=1.0)
+    plant = Plant(platform, x0=np.array([*ref.start_pose, 0, 0, 0]), current=(0.03, -0.02))
+    res = run_closed_loop(plant, Sensors(seed=5), LBNMPC(platform, ref), ref, ref.end_time)
+    m = res.metrics()
+    assert m["completed"] and m["nonfinite_commands"] == 0
+    assert m["mean_cross_track_m"] < 0.1
+    assert np.abs(res.forces).max() <= 35.0 + 1e-9
+
+
+def test_feedback_prepare_split_equals_step():
+    platform = Platform.from_shape("side_by_side")
+    ref = Racetrack()
+    a, b = LBNMPC(platform, ref), LBNMPC(platform, ref)
+    rng = np.random.default_rng(0)
+    for k in range(10):
+        y = np.array([0.02 * k, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]) + rng.normal(0, 0.01, 7)
+        ca_ = a.step(0.2 * k, y)
+        cb = b.feedback(0.2 * k, y)
+        b.prepare()
+        np.testing.assert_allclose(ca_.forces, cb.forces)
+    for key in ("mhe", "nmpc", "allocation", "total", "feedback", "prepare"):
+        assert key in cb.timing and cb.timing[key] >= 0
+
+
+def test_run_paper_writes_everything_and_reports_failures(tmp_path, monkeypatch):
+    out = tmp_path / "paper"
+    m = run_paper(reps=1, out=out, progress=False, controllers=("lbnmpc", "baseline"),
+                  configs=("single", "L3"), workers=1, duration=6.0)
+    data = json.loads((out / "metrics.json").read_text())
+    assert set(data["configs"]) == {"single", "L3"}
+    cell = data["configs"]["L3"]["lbnmpc"]
+    assert len(cell["mean_errors_m"]) == 1 and cell["completed"]
+    assert "alpha_mean_last30s" in cell and "total_ms_median" in cell
+    assert (out / "summary.md").read_text().count("|") > 20
+    assert (out / "figures" / "fig7_boxplot.png").stat().st_size > 0
+    with pytest.raises(ValueError, match="controller must be one of"):
+        run_paper(reps=1, out=out, controllers=("nope",), progress=False)
