@@ -59,7 +59,8 @@ def test_kind_defaults() -> None:
     assert wp.path.corner_radius == 0.5 and len(wp.path.points or ()) >= 2
     assert wp.path.laps is None and isinstance(wp.build_reference(), Waypoints)
     base = load_scenario({"controller": {"kind": "baseline"}})
-    assert base.controller.learn is None and base.controller.lookahead == 1.0
+    assert base.controller.learn is None and base.controller.lookahead == 0.5
+    assert base.controller.sway is False
 
 
 def test_waves_table_switches_waves_on_with_defaults() -> None:
@@ -144,7 +145,7 @@ dt = 0.005
 def test_to_dict_omits_keys_of_other_kinds() -> None:
     d = load_scenario({"path": {"kind": "waypoints"}, "controller": {"kind": "baseline"}}).to_dict()
     assert set(d["path"]) == {"kind", "speed", "points", "corner_radius"}
-    assert set(d["controller"]) == {"kind", "dt", "horizon", "alpha0", "lookahead"}
+    assert set(d["controller"]) == {"kind", "dt", "horizon", "alpha0", "lookahead", "sway"}
     assert "duration" not in d and "waves" not in d["disturbance"]
 
 

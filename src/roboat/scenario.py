@@ -60,7 +60,8 @@ is unknown (the message lists the keys of the kind).
     # sigma = [0.05, 0.05, 0.07, 0.01]    # lbnmpc: NMHE measurement sigma, > 0 (the paper's)
     # area = [-10.0, 10.0, -10.0, 10.0]   # lbnmpc: soft area [E_min, E_max, N_min, N_max]
     # speed_limits = [0.5, 0.3, 0.5]      # lbnmpc: soft limits on |u|, |v|, |r|, each > 0
-    # lookahead = 1.0        # baseline only: line-of-sight look-ahead (m), > 0
+    # lookahead = 0.5        # baseline only: line-of-sight look-ahead (m), > 0
+    # sway = false           # baseline only: also steer the cross-track error with sway
 
     [initial]
     offset = [0.0, 0.0, 0.0] # [dE, dN, dpsi] of the initial pose from the path's start pose
@@ -100,7 +101,7 @@ _PATH_KEYS = {"racetrack": ("straight", "radius", "direction", "laps", "start"),
               "figure8": ("radius", "laps", "start"), "waypoints": ("points", "corner_radius")}
 _CTRL_KEYS = {"lbnmpc": ("learn", "weights", "input_reference", "freeze_alpha", "tau_max",
                          "integrator_steps", "process_noise", "sigma", "area", "speed_limits"),
-              "baseline": ("lookahead",)}
+              "baseline": ("lookahead", "sway")}
 
 
 class ScenarioError(ValueError):
@@ -248,6 +249,7 @@ class ControllerConfig:
     area: _Vec | None = _f(None, _vec(4, "[E_min, E_max, N_min, N_max]"))
     speed_limits: _Vec | None = _f(None, _vec(3, "[u, v, r]", 0))
     lookahead: float | None = _f(None, _num(gt=0))
+    sway: bool | None = _f(None, _bool)
 
 
 @dataclass(frozen=True)
@@ -315,7 +317,8 @@ class Scenario:
         try:
             if c.kind == "baseline":
                 from .baseline import BaselineController
-                return BaselineController(platform, reference, lookahead=c.lookahead or 1.0)
+                return BaselineController(platform, reference, lookahead=c.lookahead or 0.5,
+                                          sway=bool(c.sway))
             from .dynamics import PARAMETER_SETS
             from .lbnmpc import LBNMPC
             n = PARAMETER_SETS[c.learn or "alpha"].n
@@ -383,7 +386,7 @@ def _read_path(src: str, data: Any) -> PathConfig:
 def _read_controller(src: str, data: Any) -> ControllerConfig:
     kind = _kind(src, data, "controller", ControllerConfig)
     v = _table(src, data, "controller", ControllerConfig, ("kind", "dt", "horizon", "alpha0",
-               *_CTRL_KEYS[kind]), f'for controller kind "{kind}"', {"lookahead": 1.0})
+               *_CTRL_KEYS[kind]), f'for controller kind "{kind}"', {"lookahead": 0.5, "sway": False})
     if kind == "baseline":
         return ControllerConfig(**{**dict.fromkeys(_CTRL_KEYS["lbnmpc"]), **v})
     from .dynamics import PARAMETER_SETS
