@@ -112,7 +112,7 @@ def test_feedback_on_new_initial_state_is_first_order_exact():
     dz[:2] = 1e-3
     s.prepare()
     s.feedback(x0=z0 + dz)
-    u_rti = s.u.copy()
+    u_rti = s.iterate()[1].copy()  # the whole plan (feedback itself only finalises u[0])
     s.solve(x0=z0 + dz, tol=1e-12)
     # RTI error is second order in the perturbation, the change itself first order
     assert np.abs(u_rti - s.u).max() < 0.05 * np.abs(s.u - u_star).max()

@@ -1,32 +1,42 @@
-"""Compile CasADi functions to native code once, cached by content hash.
+"""Native code for the RTI preparation phase, compiled once and cached by content hash.
 
-The generated C is built with the system C compiler into the user's cache directory
-(``$XDG_CACHE_HOME/roboat`` or ``~/.cache/roboat``; nothing needs to be set) and
-loaded with ``casadi.external``. Without a working compiler the CasADi virtual machine
-is used instead, with a one-line warning; results are identical to rounding.
+The stage functions of an OCP (one shooting interval with its exact Jacobians, the
+terminal and the arrival residual) are generated as C by CasADi and compiled together
+with ``csrc/rti_kernel.c`` (states eliminated by forward sensitivities, the dense QP
+formed by an O(N^2) backward recursion) into one shared library in the user's cache
+directory (``$XDG_CACHE_HOME/roboat`` or ``~/.cache/roboat``; nothing needs setting).
+It is called through ctypes with preallocated numpy buffers: one native call per
+preparation. Without a working C compiler the caller falls back to the CasADi virtual
+machine with a one-line warning.
 """
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
-import warnings
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
-__all__ = ["cache_dir", "compile_function"]
+__all__ = ["cache_dir", "NativeKernel", "KernelUnavailable"]
 
 _FLAGS = ("-O2", "-fPIC", "-shared")
+_KERNEL = Path(__file__).with_name("csrc") / "rti_kernel.c"
 _warned = False
 
 
+class KernelUnavailable(RuntimeError):
+    """The native kernel could not be built (no compiler, or it failed)."""
+
+
 def cache_dir() -> Path:
-    """Where compiled functions are kept."""
+    """Where compiled kernels are kept."""
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(base) / "roboat"
 
@@ -38,53 +48,179 @@ def _compiler() -> str | None:
     return None
 
 
-def compile_function(f: ca.Function, enabled: bool = True) -> tuple[ca.Function, str]:
-    """Return a compiled equivalent of ``f`` (or ``f`` itself) and a backend label.
+def warn_fallback(reason: str) -> None:
+    """Print the one-line fallback warning once per process."""
+    global _warned
+    if not _warned:
+        print(f"roboat: warning: {reason}; using the CasADi virtual machine (slower, same results)",
+              file=sys.stderr)
+        _warned = True
+
+
+def _build(functions: list[ca.Function], has_init: bool, tag: str) -> Path:
+    cc = _compiler()
+    if cc is None:
+        raise KernelUnavailable("no C compiler found")
+    kernel_src = _KERNEL.read_text()
+    blob = "".join(f.serialize() for f in functions) + kernel_src + "|".join(_FLAGS) + ca.__version__
+    key = hashlib.sha256(blob.encode()).hexdigest()[:20]
+    d = cache_dir()
+    so = d / f"roboat_{tag}_{key}.so"
+    if so.exists():
+        return so
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=d) as tmp:
+            cg = ca.CodeGenerator(f"rb_{tag}.c", {"with_header": False})
+            for f in functions:
+                cg.add(f)
+            src = Path(cg.generate(tmp + os.sep))
+            with open(src, "a") as fh:
+                fh.write("\n#define RB_HAS_INIT 1\n" if has_init else "\n")
+                fh.write(kernel_src)
+            out = Path(tmp) / so.name
+            subprocess.run([cc, *_FLAGS, str(src), "-o", str(out), "-lm"], check=True,
+                           capture_output=True, timeout=900)
+            os.replace(out, so)  # atomic: concurrent builders never see half a file
+    except (OSError, subprocess.SubprocessError) as exc:
+        err = getattr(exc, "stderr", b"") or b""
+        raise KernelUnavailable(f"compiling the RTI kernel failed: {exc} {err.decode(errors='replace')[:300]}") from exc
+    return so
+
+
+class NativeKernel:
+    """The compiled preparation and feedback phases of one OCP structure.
+
+    The kernel owns the iterate and parameter buffers (:attr:`X`, :attr:`U`, :attr:`P`,
+    :attr:`P0`, :attr:`UP`, bounds :attr:`lb`, :attr:`ub`) so their addresses are fixed and
+    each phase is a single native call with precomputed pointers.
 
     Parameters
     ----------
-    f : casadi.Function
-        An SX function.
-    enabled : bool
-        False skips compilation (the CasADi virtual machine is used).
-
-    Returns
-    -------
-    (casadi.Function, str)
-        The function to call and ``"compiled"`` or ``"casadi-vm"``.
+    stage, term : casadi.Function
+        ``rb_stage(x, u, p) -> (x_next, A, B, r, Jx, Ju)`` and ``rb_term(x, p) -> (rN, JN)``.
+    init : casadi.Function, optional
+        ``rb_init(x0, p0) -> (r0, J0)``.
+    dims : tuple of int
+        ``(nx, nu, N, n_p, nr, nrN, nr0, n_p0, nfree)``.
+    du_weight : ndarray (nu,), optional
+        Input-rate weights (residual ``W (u_k - u_{k-1})``).
+    tag : str
+        Name used for the cached library.
     """
-    global _warned
-    if not enabled:
-        return f, "casadi-vm"
-    cc = _compiler()
-    if cc is None:
-        if not _warned:
-            warnings.warn("roboat: no C compiler found; using the CasADi virtual machine (slower)",
-                          RuntimeWarning, stacklevel=2)
-            _warned = True
-        return f, "casadi-vm"
-    key = hashlib.sha256((f.serialize() + "|".join(_FLAGS) + ca.__version__).encode()).hexdigest()[:20]
-    name = f"{f.name()}_{key}"
-    d = cache_dir()
-    so = d / f"{name}.so"
-    if not so.exists():
-        try:
-            d.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=d) as tmp:
-                cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-                cg.add(f.expand() if isinstance(f, ca.Function) and f.is_a("MXFunction") else f)
-                src = cg.generate(tmp + os.sep)
-                out = Path(tmp) / f"{name}.so"
-                subprocess.run([cc, *_FLAGS, src, "-o", str(out), "-lm"], check=True,
-                               capture_output=True, timeout=600)
-                os.replace(out, so)  # atomic: concurrent builders never see half a file
-        except (OSError, subprocess.SubprocessError) as exc:
-            if not _warned:
-                msg = getattr(exc, "stderr", b"") or b""
-                print(f"roboat: warning: compiling {f.name()} failed ({exc}; "
-                      f"{msg.decode(errors='replace')[:200]}); using the CasADi virtual machine",
-                      file=sys.stderr)
-                _warned = True
-            return f, "casadi-vm"
-    g = ca.external(f.name(), str(so))
-    return g, "compiled"
+
+    def __init__(self, stage: ca.Function, term: ca.Function, init: ca.Function | None,
+                 dims: tuple[int, ...], du_weight: np.ndarray | None, tag: str):
+        funcs = [stage, term] + ([init] if init is not None else [])
+        self.path = _build(funcs, init is not None, tag)
+        lib = ctypes.CDLL(str(self.path))
+        self._lib = lib
+        self._dims = np.asarray(dims, dtype=np.int64)
+        nx, nu, N, n_p, nr, nrN, nr0, n_p0, nfree = (int(v) for v in dims)
+        ncol = nx + N * nu
+        nw = ncol - (nx - nfree)
+        self.nw = nw
+        vp = ctypes.c_void_p
+        lib.roboat_work_size.restype = ctypes.c_longlong
+        lib.roboat_work_size.argtypes = [vp]
+        nwork = int(lib.roboat_work_size(self._dims.ctypes.data))
+        self._work = np.zeros(nwork + 16)
+        self._fwork = np.zeros(nw * nw + 4 * nw + nrN + nwork + 16)
+        self._iwork = np.zeros(nw + 4, dtype=np.int32)
+        # problem data owned here (fixed addresses)
+        self.X = np.zeros((N + 1, nx))
+        self._U = np.zeros((N, max(nu, 1)))
+        self.U = self._U[:, :nu] if nu else self._U[:, :0]
+        self.P = np.zeros((N + 1, n_p))
+        self.P0 = np.zeros(max(n_p0, 1))
+        self.UP = np.zeros(max(nu, 1))
+        self.lb = np.zeros(nw)
+        self.ub = np.zeros(nw)
+        self.dx0 = np.zeros(nx)
+        # outputs
+        self.H = np.zeros((ncol, ncol))
+        self.g = np.zeros(ncol)
+        self.JNG = np.zeros((nrN, ncol))
+        self.rN = np.zeros(nrN)
+        self.G = np.zeros((N + 1, nx, ncol))
+        self.gx = np.zeros((N + 1, nx))
+        self.Hd = np.zeros((nw, nw))
+        self.gd = np.zeros(nw)
+        self.Fx = np.zeros((nw, nx))
+        self.JNTd = np.zeros((nw, nrN))
+        self.dw = np.zeros(nw)
+        self.dxN = np.zeros(nx)
+        self.act = np.zeros(nw, dtype=np.int32)
+        self._wdu = None if du_weight is None else np.ascontiguousarray(du_weight, dtype=float)
+        self._xn = np.zeros(nx)
+        self._rterm = np.zeros(nrN)
+        self._zero_u = np.zeros(max(nu, 1))
+        ptr = lambda a: a.ctypes.data  # noqa: E731
+        fn = lib.roboat_prepare
+        fn.restype = ctypes.c_int
+        fn.argtypes = [vp] * 14
+        self._prep_args = (ptr(self._dims), ptr(self.X), ptr(self._U), ptr(self.P), ptr(self.P0),
+                           ptr(self.UP), None if self._wdu is None else ptr(self._wdu),
+                           ptr(self.H), ptr(self.g), ptr(self.JNG), ptr(self.rN), ptr(self.G),
+                           ptr(self.gx), ptr(self._work))
+        db = lib.roboat_decision_blocks
+        db.restype = None
+        db.argtypes = [vp] * 8
+        self._db_args = (ptr(self._dims), ptr(self.H), ptr(self.g), ptr(self.JNG), ptr(self.Hd),
+                         ptr(self.gd), ptr(self.Fx), ptr(self.JNTd))
+        fb = lib.roboat_feedback
+        fb.restype = ctypes.c_int
+        fb.argtypes = [vp, vp, vp, vp, ctypes.c_int] + [vp] * 14
+        self._fb = fb
+        self._fb_head = (ptr(self._dims), ptr(self.X), ptr(self.P))
+        self._fb_tail = (ptr(self.Hd), ptr(self.gd), ptr(self.Fx), ptr(self.JNTd), ptr(self.rN),
+                         ptr(self.lb), ptr(self.ub), ptr(self.G), ptr(self.gx), ptr(self.dw),
+                         ptr(self.act), ptr(self.dxN), ptr(self._fwork), ptr(self._iwork))
+        self._dx0_ptr = ptr(self.dx0)
+        for name, nargs in (("roboat_dyn", 6), ("roboat_term", 5)):
+            f = getattr(lib, name)
+            f.restype = ctypes.c_int
+            f.argtypes = [vp] * nargs
+        self._dyn, self._term = lib.roboat_dyn, lib.roboat_term
+        self._row_x = self.X.strides[0]
+        self._row_p = self.P.strides[0]
+        self._row_u = self._U.strides[0]
+
+    def prepare(self) -> None:
+        """Linearise and condense at the current buffers (fills H, g, JNG, rN, G, gx and
+        the decision-space blocks Hd, gd, Fx, JNTd)."""
+        rc = self._lib.roboat_prepare(*self._prep_args)
+        if rc != 0:
+            raise RuntimeError(f"RTI kernel failed in preparation (code {rc})")
+        self._lib.roboat_decision_blocks(*self._db_args)
+
+    def feedback(self, fixed_x0: bool, use_term: bool) -> int:
+        """Gradient update (with :attr:`dx0` when ``fixed_x0``), box-QP solve into :attr:`dw`
+        and the newest state correction :attr:`dxN`. Returns the QP status (>= 1 iterations,
+        < 0 failure)."""
+        return self._fb(*self._fb_head, self._dx0_ptr if fixed_x0 else None, int(use_term),
+                        *self._fb_tail)
+
+    def dynamics_row(self, kx: int, ku: int | None, kp: int) -> np.ndarray:
+        """``F(X[kx], U[ku] (zeros if None), P[kp])``."""
+        xp = self._prep_args[1] + kx * self._row_x
+        up = self._zero_u.ctypes.data if ku is None else self._prep_args[2] + ku * self._row_u
+        pp = self._prep_args[3] + kp * self._row_p
+        if self._dyn(self._prep_args[0], xp, up, pp, self._xn.ctypes.data, self._prep_args[13]):
+            raise RuntimeError("RTI kernel: dynamics evaluation failed")
+        return self._xn.copy()
+
+    def dynamics(self, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """One shooting interval ``F(x, u, p)`` for arbitrary contiguous arrays."""
+        up = u if u.size else self._zero_u
+        if self._dyn(self._prep_args[0], x.ctypes.data, up.ctypes.data, p.ctypes.data,
+                     self._xn.ctypes.data, self._prep_args[13]):
+            raise RuntimeError("RTI kernel: dynamics evaluation failed")
+        return self._xn.copy()
+
+    def terminal(self, x: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """The terminal residual ``rN(x, p)``."""
+        if self._term(self._prep_args[0], x.ctypes.data, p.ctypes.data, self._rterm.ctypes.data,
+                      self._prep_args[13]):
+            raise RuntimeError("RTI kernel: residual evaluation failed")
+        return self._rterm.copy()

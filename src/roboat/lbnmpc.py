@@ -63,6 +63,9 @@ class LBNMPC:
         RK4 steps per sample interval in both models.
     alpha_arrival_var : float or sequence, optional
         NMHE arrival variance of the learned parameters (paper: 0.25).
+    compiled : bool
+        Native preparation kernels (generated C, compiled once and cached); False uses
+        the CasADi virtual machine (same results, slower).
     """
 
     def __init__(self, platform: Platform, reference: Reference, *, dt: float = 0.2,
@@ -73,7 +76,8 @@ class LBNMPC:
                  process_noise: Sequence[float] | None | str = "default", tau_max: float = 40.0,
                  area: Sequence[float] | None = None,
                  speed_limits: Sequence[float] | None = None, integrator_steps: int = 1,
-                 alpha_arrival_var: Sequence[float] | float | None = None):
+                 alpha_arrival_var: Sequence[float] | float | None = None,
+                 compiled: bool = True):
         self.platform = platform
         self.reference = reference
         self.dt = float(dt)
@@ -86,10 +90,12 @@ class LBNMPC:
                         process_noise=process_noise, p_init=p_init, fixed_params=freeze_alpha,
                         integrator_steps=integrator_steps,
                         param_arrival_var=None if alpha_arrival_var is None
-                        else np.atleast_1d(np.asarray(alpha_arrival_var, dtype=float)))
+                        else np.atleast_1d(np.asarray(alpha_arrival_var, dtype=float)),
+                        compiled=compiled)
         self.mpc = NMPC(platform.hull, N=horizon, Ts=dt, learn=learn, weights=weights,
                         input_reference=input_reference, tau_max=tau_max, area=area,
-                        speed_limits=speed_limits, integrator_steps=integrator_steps)
+                        speed_limits=speed_limits, integrator_steps=integrator_steps,
+                        compiled=compiled)
         self.allocator = Allocator(platform.B, -platform.f_max, platform.f_max)
         self.param_names = self.mhe.pset.names
         self._started = False

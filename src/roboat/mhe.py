@@ -63,6 +63,8 @@ class NMHE:
     param_arrival_var : sequence of float, optional
         Arrival variances of the parameters (default: the parameter set's, 0.25 for
         alpha as in eq. 22). Smaller values give a smoother, slower estimate.
+    compiled : bool
+        Use the native (generated C) preparation kernel; False: CasADi VM.
     """
 
     def __init__(self, hull: Hull = ROBOAT_HULL, N: int = 15, Ts: float = 0.2,
@@ -70,7 +72,8 @@ class NMHE:
                  arrival_var: Sequence[float] = PAPER_ARRIVAL_VAR,
                  process_noise: Sequence[float] | None = None,
                  p_init: Sequence[float] | None = None, fixed_params: bool = False,
-                 integrator_steps: int = 1, param_arrival_var: Sequence[float] | None = None):
+                 integrator_steps: int = 1, param_arrival_var: Sequence[float] | None = None,
+                 compiled: bool = True):
         if int(N) != N or N < 1:
             raise ValueError(f"NMHE horizon N must be an integer >= 1 (got {N!r})")
         if not Ts > 0:
@@ -96,7 +99,7 @@ class NMHE:
             raise ValueError(f"p_init {self.p_init} outside the bounds [{lo}, {hi}] of {self.pset.names}")
         self.fixed_params = bool(fixed_params)
         self.process_noise = None if process_noise is None else np.asarray(process_noise, float)
-        self.solver = RtiSolver(self._build(int(integrator_steps)))
+        self.solver = RtiSolver(self._build(int(integrator_steps)), compiled=compiled)
         s = self.solver
         vmax = np.array([3.0, 3.0, 3.0])
         s.lbx0 = np.concatenate([np.full(3, -1e20), -vmax, lo])
@@ -187,11 +190,12 @@ class NMHE:
     def prepare(self, tau_applied: np.ndarray) -> None:
         """Shift the window after ``tau_applied`` was sent, and linearise."""
         s = self.solver
+        s.iterate()  # finish the deferred update of the last feedback
         tau = np.asarray(tau_applied, dtype=float)
         # arrival prior: the estimate of the sample that becomes the window start
         s.p0[: self.nz] = s.x[1]
         s.p[-1, 2 * _NY:] = tau  # the interval that starts now
-        z_next = np.asarray(s.ocp.dynamics(s.x[-1], np.zeros(s.ocp.nu), s.p[-1])).ravel()
+        z_next = s.dynamics(s.x[-1], np.zeros(s.ocp.nu), s.p[-1])
         s.shift(x_last=z_next, u_last=np.zeros(s.ocp.nu) if s.ocp.nu else None)
         pl = s.p[-1]
         pl[:_NY] = z_next[[0, 1, 2, 5]]

@@ -79,7 +79,7 @@ class IpoptOcp:
         """
         r = self.rti
         nx, nu, N, ns = self._shapes
-        xg, ug = (r.x, r.u) if warm is None else warm
+        xg, ug = r.iterate() if warm is None else warm
         w0 = np.concatenate([xg.T.ravel(order="F") if False else xg.ravel(), ug.ravel(), np.zeros(ns)])
         # CasADi vec() is column-major over (nx, N+1): stage by stage == xg.ravel() row-major
         p0 = r.p0 if r.p0.size else np.zeros(1)

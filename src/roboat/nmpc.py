@@ -80,13 +80,16 @@ class NMPC:
         Speed set V (soft bounds on |u|, |v|, |r|).
     integrator_steps : int
         RK4 steps per interval.
+    compiled : bool
+        Use the native (generated C) preparation kernel; False: CasADi VM.
     """
 
     def __init__(self, hull: Hull = ROBOAT_HULL, N: int = 15, Ts: float = 0.2,
                  learn: str | ParameterSet = "alpha", weights: str | Weights = "tuned",
                  input_reference: str = "hold", tau_max: float | Sequence[float] = 40.0,
                  area: Sequence[float] | None = None,
-                 speed_limits: Sequence[float] | None = None, integrator_steps: int = 1):
+                 speed_limits: Sequence[float] | None = None, integrator_steps: int = 1,
+                 compiled: bool = True):
         if int(N) != N or N < 1:
             raise ValueError(f"NMPC horizon N must be an integer >= 1 (got {N!r})")
         if not Ts > 0:
@@ -124,7 +127,8 @@ class NMPC:
             lbx += [-s for s in v]
             ubx += v
         du = None if weights.du is None else np.sqrt(np.asarray(weights.du, float))
-        self.solver = RtiSolver(self._build(int(integrator_steps), tuple(soft_idx), du))
+        self.solver = RtiSolver(self._build(int(integrator_steps), tuple(soft_idx), du),
+                                compiled=compiled)
         s = self.solver
         s.lbu, s.ubu = -self.tau_max, self.tau_max.copy()
         s.lbx, s.ubx = np.asarray(lbx), np.asarray(ubx)

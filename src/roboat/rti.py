@@ -87,52 +87,117 @@ class QpInfo:
     history: list = field(default_factory=list)
 
 
-def _linearisation_function(ocp: LsqOcp) -> ca.Function:
-    """One CasADi function: the whole horizon's defects, residuals and Jacobians."""
+def _condensing_function(ocp: LsqOcp) -> tuple[ca.Function, list[tuple[str, int, int, tuple[int, int]]]]:
+    """One function for the whole preparation phase: linearise every interval with exact
+    Jacobians, eliminate the states (condensing) and form the dense QP data.
+
+    Returns the function (one flat output) and the layout of its blocks.
+    """
     nx, nu, N, n_p = ocp.nx, ocp.nu, ocp.N, ocp.n_p
+    ncol = nx + N * nu
+    nf = 0 if ocp.x0_fixed else nx
     X = ca.SX.sym("X", nx, N + 1)
     U = ca.SX.sym("U", nu, N)
     P = ca.SX.sym("P", n_p, N + 1)
-    outs_A, outs_B, outs_c, outs_r, outs_Jx, outs_Ju = [], [], [], [], [], []
+    P0 = ca.SX.sym("P0", ocp.n_p0)
+    UP = ca.SX.sym("UP", nu)
+    G = ca.horzcat(ca.SX.eye(nx), ca.SX(nx, N * nu))
+    g = ca.SX(nx, 1)
+    Gs, gs = [G], [g]
+    J_rows, r_rows = [], []
     for k in range(N):
         xk, uk, pk = X[:, k], U[:, k], P[:, k]
         xn = ocp.dynamics(xk, uk, pk)
-        outs_c.append(xn - X[:, k + 1])
-        outs_A.append(ca.jacobian(xn, xk))
-        outs_B.append(ca.jacobian(xn, uk) if nu else ca.SX(nx, 0))
+        A = ca.jacobian(xn, xk)
+        c = xn - X[:, k + 1]
         rk = ocp.stage_residual(xk, uk, pk)
-        outs_r.append(rk)
-        outs_Jx.append(ca.jacobian(rk, xk))
-        outs_Ju.append(ca.jacobian(rk, uk) if nu else ca.SX(rk.shape[0], 0))
+        Jx = ca.jacobian(rk, xk)
+        J = ca.mtimes(Jx, G)
+        Gn = ca.mtimes(A, G)
+        if nu:
+            Bk = ca.jacobian(xn, uk)
+            Ju = ca.jacobian(rk, uk)
+            pre, post = nx + k * nu, (N - k - 1) * nu
+            J = J + ca.horzcat(ca.SX(rk.shape[0], pre), Ju, ca.SX(rk.shape[0], post))
+            Gn = Gn + ca.horzcat(ca.SX(nx, pre), Bk, ca.SX(nx, post))
+        J_rows.append(J)
+        r_rows.append(rk + ca.mtimes(Jx, g))
+        g = ca.mtimes(A, g) + c
+        G = Gn
+        Gs.append(G)
+        gs.append(g)
     rN = ocp.terminal_residual(X[:, N], P[:, N])
-    ins = [X, U, P]
-    names = ["X", "U", "P"]
-    outs = [ca.horzcat(*outs_A), ca.horzcat(*outs_B), ca.horzcat(*outs_c),
-            ca.horzcat(*outs_r), ca.horzcat(*outs_Jx), ca.horzcat(*outs_Ju),
-            rN, ca.jacobian(rN, X[:, N])]
-    onames = ["A", "B", "c", "r", "Jx", "Ju", "rN", "JN"]
+    JN = ca.mtimes(ca.jacobian(rN, X[:, N]), G)
+    nrN = int(rN.shape[0])
+    row_N0 = sum(int(j.shape[0]) for j in J_rows)
+    J_rows.append(JN)
+    r_rows.append(rN + ca.mtimes(ca.jacobian(rN, X[:, N]), g))
     if ocp.initial_residual is not None:
-        P0 = ca.SX.sym("P0", ocp.n_p0)
         r0 = ocp.initial_residual(X[:, 0], P0)
-        ins.append(P0)
-        names.append("P0")
-        outs += [r0, ca.jacobian(r0, X[:, 0])]
-        onames += ["r0", "J0"]
-    flat = ca.vertcat(*[ca.vec(o) for o in outs])
-    return ca.Function(f"{ocp.name}_lin", ins, [flat], names, ["all"])
+        J_rows.append(ca.horzcat(ca.jacobian(r0, X[:, 0]), ca.SX(r0.shape[0], N * nu)))
+        r_rows.append(r0)
+    if ocp.du_weight is not None and nu:
+        W = np.asarray(ocp.du_weight, dtype=float)
+        for k in range(N):
+            row = ca.SX(nu, ncol)
+            row[:, nx + k * nu: nx + (k + 1) * nu] = ca.diag(W)
+            prev = UP if k == 0 else U[:, k - 1]
+            if k > 0:
+                row[:, nx + (k - 1) * nu: nx + k * nu] = -ca.diag(W)
+            J_rows.append(row)
+            r_rows.append(W * (U[:, k] - prev))
+    J = ca.vertcat(*J_rows)
+    rho = ca.vertcat(*r_rows)
+    Jd = J[:, nx - nf:]
+    blocks: list[tuple[str, ca.SX]] = [
+        ("H", ca.mtimes(Jd.T, Jd)),
+        ("g", ca.mtimes(Jd.T, rho)),
+        ("JNT", Jd[row_N0: row_N0 + nrN, :].T),
+        ("rN", rN),
+        ("Gd", ca.vertcat(*[Gi[:, nx - nf:] for Gi in Gs])),
+        ("g_all", ca.vertcat(*gs)),
+    ]
+    if ocp.x0_fixed:
+        blocks.append(("Fx", ca.mtimes(Jd.T, J[:, :nx])))
+        blocks.append(("Gx", ca.vertcat(*[Gi[:, :nx] for Gi in Gs])))
+    if ocp.soft_idx:
+        idx = list(ocp.soft_idx)
+        blocks.append(("Gs", ca.vertcat(*[Gi[idx, nx - nf:] for Gi in Gs[1:]])))
+        blocks.append(("gs", ca.vertcat(*[gi[idx] + X[idx, k + 1] for k, gi in enumerate(gs[1:])])))
+        if ocp.x0_fixed:
+            blocks.append(("Gsx", ca.vertcat(*[Gi[idx, :nx] for Gi in Gs[1:]])))
+    layout, k0, outs = [], 0, []
+    for name, expr in blocks:
+        d = ca.densify(expr)
+        shape = (int(d.shape[0]), int(d.shape[1]))
+        layout.append((name, k0, k0 + shape[0] * shape[1], shape))
+        k0 += shape[0] * shape[1]
+        outs.append(ca.vec(d))
+    f = ca.Function(f"{ocp.name}_qp", [X, U, P, P0, UP], [ca.vertcat(*outs)],
+                    ["X", "U", "P", "P0", "UP"], ["qp"])
+    return f, layout
 
 
-def _output_layout(ocp: LsqOcp, nr: int, nrN: int, nr0: int) -> list[tuple[int, int, tuple[int, int]]]:
-    """(start, stop, (rows, cols)) of each block in the flat linearisation output."""
-    nx, nu, N = ocp.nx, ocp.nu, ocp.N
-    shapes = [(nx, nx * N), (nx, nu * N), (nx, N), (nr, N), (nr, nx * N), (nr, nu * N), (nrN, 1), (nrN, nx)]
+def _stage_functions(ocp: LsqOcp) -> tuple[ca.Function, ca.Function, ca.Function | None, tuple[int, ...]]:
+    """Per-interval linearisation functions for the native kernel (dense outputs)."""
+    x = ca.SX.sym("x", ocp.nx)
+    u = ca.SX.sym("u", ocp.nu)
+    p = ca.SX.sym("p", ocp.n_p)
+    xn = ocp.dynamics(x, u, p)
+    r = ocp.stage_residual(x, u, p)
+    d = ca.densify
+    stage = ca.Function("rb_stage", [x, u, p], [d(xn), d(ca.jacobian(xn, x)), d(ca.jacobian(xn, u)),
+                                                d(r), d(ca.jacobian(r, x)), d(ca.jacobian(r, u))])
+    rN = ocp.terminal_residual(x, p)
+    term = ca.Function("rb_term", [x, p], [d(rN), d(ca.jacobian(rN, x))])
+    init, nr0 = None, 0
     if ocp.initial_residual is not None:
-        shapes += [(nr0, 1), (nr0, nx)]
-    out, k = [], 0
-    for r, c in shapes:
-        out.append((k, k + r * c, (r, c)))
-        k += r * c
-    return out
+        p0 = ca.SX.sym("p0", ocp.n_p0)
+        r0 = ocp.initial_residual(x, p0)
+        init = ca.Function("rb_init", [x, p0], [d(r0), d(ca.jacobian(r0, x))])
+        nr0 = int(r0.shape[0])
+    dims = (ocp.nx, ocp.nu, ocp.N, ocp.n_p, int(r.shape[0]), int(rN.shape[0]), nr0, ocp.n_p0)
+    return stage, term, init, dims
 
 
 class RtiSolver:
@@ -152,129 +217,139 @@ class RtiSolver:
     lbu, ubu : ndarray (nu,)
         Control bounds; ``lbx0, ubx0`` (nx,) bound a free x_0; ``lbx, ubx``
         (len(soft_idx),) are the softened state bounds.
+    u_prev : ndarray (nu,)
+        The input applied before u_0 (for the input-rate penalty).
     info : QpInfo
         Timings and QP status of the last sample.
+    backend : str
+        ``"compiled"`` (generated C) or ``"casadi-vm"``.
+
+    Parameters
+    ----------
+    ocp : LsqOcp
+        The problem.
+    compiled : bool
+        Generate and compile C for the preparation phase (cached); False uses the
+        CasADi virtual machine.
     """
 
     def __init__(self, ocp: LsqOcp, compiled: bool = True):
-        from .codegen import compile_function
+        from .codegen import KernelUnavailable, NativeKernel, warn_fallback
 
         self.ocp = ocp
         nx, nu, N = ocp.nx, ocp.nu, ocp.N
-        self._lin, self.backend = compile_function(_linearisation_function(ocp), enabled=compiled)
-        z, u = ca.SX.sym("z", nx), ca.SX.sym("u", nu)
-        pp = ca.SX.sym("p", ocp.n_p)
-        nr = int(ocp.stage_residual(z, u, pp).shape[0])
-        nrN = int(ocp.terminal_residual(z, pp).shape[0])
-        nr0 = int(ocp.initial_residual(z, ca.SX.sym("p0", ocp.n_p0)).shape[0]) if ocp.initial_residual else 0
-        self._layout = _output_layout(ocp, nr, nrN, nr0)
+        self._nfree = 0 if ocp.x0_fixed else nx
+        self._nw = self._nfree + N * nu
+        self._ns = len(ocp.soft_idx)
+        self._kernel: NativeKernel | None = None
+        self._qp_fun: ca.Function | None = None
+        if compiled:
+            try:
+                stage, term, init, dims = _stage_functions(ocp)
+                du = None if ocp.du_weight is None or not nu else np.asarray(ocp.du_weight, float)
+                self._kernel = NativeKernel(stage, term, init, (*dims, self._nfree), du, ocp.name)
+            except KernelUnavailable as exc:
+                warn_fallback(str(exc))
+        if self._kernel is None:
+            self._qp_fun, self._layout = _condensing_function(ocp)
+        self.backend = "compiled" if self._kernel is not None else "casadi-vm"
         self._F = ocp.dynamics
-        self.x = np.zeros((N + 1, nx))
-        self.u = np.zeros((N, nu))
-        self.p = np.zeros((N + 1, ocp.n_p))
-        self.p0 = np.zeros(ocp.n_p0)
+        k = self._kernel
+        self._x = k.X if k else np.zeros((N + 1, nx))
+        self._u = k.U if k else np.zeros((N, nu))
+        self._p = k.P if k else np.zeros((N + 1, ocp.n_p))
+        self._p0 = k.P0[: ocp.n_p0] if k else np.zeros(ocp.n_p0)
+        self._u_prev = k.UP[:nu] if k else np.zeros(nu)
+        self._lb = k.lb if k else np.zeros(self._nw)
+        self._ub = k.ub if k else np.zeros(self._nw)
         self.lbu = np.full(nu, -_INF)
         self.ubu = np.full(nu, _INF)
         self.lbx0 = np.full(nx, -_INF)
         self.ubx0 = np.full(nx, _INF)
-        ns = len(ocp.soft_idx)
-        self.lbx = np.full(ns, -_INF)
-        self.ubx = np.full(ns, _INF)
-        self.u_prev = np.zeros(nu)
+        self.lbx = np.full(self._ns, -_INF)
+        self.ubx = np.full(self._ns, _INF)
         self.info = QpInfo()
-        self._nfree = 0 if ocp.x0_fixed else nx
-        self._nw = self._nfree + N * nu
-        self._ns = ns
         self._prepared = False
-        self._dual: np.ndarray | None = None
+        self._pending: tuple[np.ndarray, np.ndarray | None] | None = None
         self.n_failures = 0
-        # input-rate residual W (u_k - u_{k-1}): a constant block of the stacked Jacobian
-        self._D_du = self._W_du = None
-        if ocp.du_weight is not None and nu:
-            W = np.asarray(ocp.du_weight, dtype=float)
-            D = np.zeros((N * nu, nx + N * nu))
-            for k in range(N):
-                D[k * nu:(k + 1) * nu, nx + k * nu: nx + (k + 1) * nu] = np.diag(W)
-                if k > 0:
-                    D[k * nu:(k + 1) * nu, nx + (k - 1) * nu: nx + k * nu] = -np.diag(W)
-            self._D_du, self._W_du = D, W
-        # preallocated condensing storage
-        self._G = np.zeros((N + 1, nx, nx + N * nu))
-        self._g = np.zeros((N + 1, nx))
+        self._q: dict[str, np.ndarray] = {}
+        self._sense = np.zeros(self._nw, dtype=np.int32)
+        self._A0 = np.zeros((0, self._nw))
+
+    # ------------------------------------------------------------------ data (fixed buffers)
+    def _setter(name: str, doc: str):  # type: ignore[misc]
+        def get(self: "RtiSolver") -> np.ndarray:
+            return getattr(self, name)
+
+        def set_(self: "RtiSolver", value: np.ndarray) -> None:
+            buf = getattr(self, name)
+            v = np.asarray(value, dtype=float)
+            if v.shape != buf.shape:
+                raise ValueError(f"{self.ocp.name}: {name[1:]} must have shape {buf.shape} (got {v.shape})")
+            buf[...] = v
+
+        return property(get, set_, doc=doc)
+
+    x = _setter("_x", "State iterate (N+1, nx); assigning copies into the fixed buffer.")
+    u = _setter("_u", "Control iterate (N, nu).")
+    p = _setter("_p", "Stage parameters (N+1, n_p).")
+    p0 = _setter("_p0", "Initial-residual parameters (n_p0,).")
+    u_prev = _setter("_u_prev", "Input applied before u_0 (nu,), for the input-rate penalty.")
+    del _setter
 
     # ------------------------------------------------------------------ phases
     def prepare(self) -> None:
         """Linearise at the current iterate and condense (before the data arrives)."""
         t0 = time.perf_counter()
-        ocp = self.ocp
-        nx, nu, N = ocp.nx, ocp.nu, ocp.N
-        args = [self.x.T, self.u.T, self.p.T]
-        if ocp.initial_residual is not None:
-            args.append(self.p0)
-        flat = np.asarray(self._lin(*args)).ravel()
-        out = [flat[a:b].reshape(shape, order="F") for a, b, shape in self._layout]
-        A = out[0].T.reshape(N, nx, nx).transpose(0, 2, 1)
-        Bm = out[1].T.reshape(N, nu, nx).transpose(0, 2, 1)
-        c = out[2].T  # (N, nx)
-        r = out[3].T  # (N, nr)
-        nr = r.shape[1]
-        Jx = out[4].T.reshape(N, nx, nr).transpose(0, 2, 1)
-        Ju = out[5].T.reshape(N, nu, nr).transpose(0, 2, 1)
-        rN = out[6].ravel()
-        JN = out[7]
-        # condensing: dx_k = G_k [dx0; du] + g_k
-        G, g = self._G, self._g
-        G.fill(0.0)
-        g.fill(0.0)
-        G[0, :, :nx] = np.eye(nx)
-        for k in range(N):
-            G[k + 1] = A[k] @ G[k]
-            G[k + 1, :, nx + k * nu: nx + (k + 1) * nu] += Bm[k]
-            g[k + 1] = A[k] @ g[k] + c[k]
-        # stacked residual Jacobian over [dx0; du]
-        ncol = nx + N * nu
-        Js = np.einsum("kij,kjl->kil", Jx, G[:N])  # (N, nr, ncol)
-        for k in range(N):
-            Js[k, :, nx + k * nu: nx + (k + 1) * nu] += Ju[k]
-        rs = r + np.einsum("kij,kj->ki", Jx, g[:N])
-        blocks_J = [Js.reshape(N * nr, ncol), JN @ G[N]]
-        blocks_r = [rs.ravel(), rN + JN @ g[N]]
-        self._row_N = slice(N * nr, N * nr + rN.shape[0])
-        if ocp.initial_residual is not None:
-            r0 = out[8].ravel()
-            J0 = out[9]
-            blocks_J.append(J0 @ G[0])
-            blocks_r.append(r0)
-        if self._D_du is not None:
-            W = self._W_du
-            dr = np.empty(N * nu)
-            dr[:nu] = W * (self.u[0] - self.u_prev)
-            dr[nu:] = (W * (self.u[1:] - self.u[:-1])).ravel()
-            blocks_J.append(self._D_du)
-            blocks_r.append(dr)
-        J = np.vstack(blocks_J)
-        rho = np.concatenate(blocks_r)
-        self._J, self._rho = J, rho
-        nf = self._nfree
-        dec = slice(nx - nf, ncol)  # decision columns
-        Jd = J[:, dec]
-        self._H = Jd.T @ Jd
-        self._gvec = Jd.T @ rho
-        self._JN_T = Jd[self._row_N].T.copy()
-        if ocp.x0_fixed:
-            self._F_x0 = Jd.T @ J[:, :nx]
-            self._G_x0 = G[1:, list(ocp.soft_idx), :nx] if self._ns else None
-        self._Gsoft = G[1:, list(ocp.soft_idx), dec] if self._ns else None
-        self._gsoft = (g[1:, list(ocp.soft_idx)] + self.x[1:, list(ocp.soft_idx)]) if self._ns else None
-        self._rN_old = rN
-        self._G_dec = G[:, :, dec]
-        self._G_x0_all = G[:, :, :nx]
-        self._g_all = g.copy()
+        self._apply_pending()
+        self._q = self._qp_native() if self._kernel is not None else self._qp_vm()
+        nf, nu = self._nfree, self.ocp.nu
+        lb, ub = self._lb, self._ub
+        if nf:
+            np.subtract(self.lbx0, self._x[0], out=lb[:nf])
+            np.subtract(self.ubx0, self._x[0], out=ub[:nf])
+        if nu:
+            np.subtract(self.lbu, self._u, out=lb[nf:].reshape(-1, nu))
+            np.subtract(self.ubu, self._u, out=ub[nf:].reshape(-1, nu))
         self._prepared = True
         self.info.prepare_time = time.perf_counter() - t0
 
+    def _qp_vm(self) -> dict[str, np.ndarray]:
+        assert self._qp_fun is not None
+        flat = np.asarray(self._qp_fun(self.x.T, self.u.T, self.p.T, self.p0, self.u_prev)).ravel()
+        q = {name: flat[a:b].reshape(shape, order="F") for name, a, b, shape in self._layout}
+        for key in ("g", "rN", "g_all", "gs"):
+            if key in q:
+                q[key] = q[key].ravel()
+        return q
+
+    def _qp_native(self) -> dict[str, np.ndarray]:
+        k = self._kernel
+        assert k is not None
+        ocp = self.ocp
+        nx, N = ocp.nx, ocp.N
+        k.prepare()
+        off = nx - self._nfree
+        nw = self._nw
+        q = {"H": k.Hd, "g": k.gd, "JNT": k.JNTd, "rN": k.rN,
+             "Gd": k.G[:, :, off:].reshape((N + 1) * nx, nw), "g_all": k.gx.reshape(-1)}
+        if ocp.x0_fixed:
+            q["Fx"] = k.Fx
+            q["Gx"] = k.G[:, :, :nx].reshape((N + 1) * nx, nx)
+        if self._ns:
+            idx = list(ocp.soft_idx)
+            q["Gs"] = k.G[1:, idx, off:].reshape(N * self._ns, nw)
+            q["gs"] = (k.gx[1:, idx] + self._x[1:, idx]).ravel()
+            if ocp.x0_fixed:
+                q["Gsx"] = k.G[1:, idx, :nx].reshape(N * self._ns, nx)
+        return q
+
     def feedback(self, x0: np.ndarray | None = None, p_last: np.ndarray | None = None) -> QpInfo:
-        """Insert the newest data, solve one QP and update the iterate.
+        """Insert the newest data and solve one QP.
+
+        The first control ``u[0]`` and the newest state ``x[-1]`` are updated at once;
+        the rest of the iterate is updated at the start of the next :meth:`prepare`
+        (off the latency path).
 
         Parameters
         ----------
@@ -288,76 +363,117 @@ class RtiSolver:
         t0 = time.perf_counter()
         if not self._prepared:
             self.prepare()
-        ocp = self.ocp
+        if self._kernel is not None and not self._ns:
+            return self._feedback_native(x0, p_last, t0)
+        ocp, q = self.ocp, self._q
         nx, nu, N = ocp.nx, ocp.nu, ocp.N
-        gvec = self._gvec.copy()
+        gvec = q["g"]
         dx0 = None
         if ocp.x0_fixed:
             if x0 is None:
                 raise ValueError(f"{ocp.name}: feedback needs x0 (the initial state)")
             dx0 = np.asarray(x0, dtype=float) - self.x[0]
-            gvec += self._F_x0 @ dx0
+            gvec = gvec + q["Fx"] @ dx0
         if p_last is not None:
             self.p[N] = p_last
-            rN_new = np.asarray(ocp.terminal_residual(self.x[N], p_last)).ravel()
-            gvec += self._JN_T @ (rN_new - self._rN_old)
-        dw = self._solve_qp(self._H, gvec, dx0)
+            rN_new = self.terminal_residual(self.x[N], self.p[N])
+            gvec = gvec + q["JNT"] @ (rN_new - q["rN"])
+        dw = self._solve_qp(q["H"], gvec, dx0)
+        self._prepared = False
         if dw is None:
+            self._pending = None
             self.info.feedback_time = time.perf_counter() - t0
             return self.info
-        # update the iterate with the condensed expansion
-        dx = np.einsum("kij,j->ki", self._G_dec, dw) + self._g_all
-        if dx0 is not None:
-            dx += self._G_x0_all @ dx0
-        self.x += dx
+        self._pending = (dw, dx0)
+        nf = self._nfree
         if nu:
-            self.u += dw[self._nfree:].reshape(N, nu)
-        self._prepared = False
+            self.u[0] += dw[nf:nf + nu]
+        # newest state (what an estimator reports)
+        dxN = q["Gd"][N * nx:] @ dw + q["g_all"][N * nx:]
+        if dx0 is not None:
+            dxN += q["Gx"][N * nx:] @ dx0
+        self.x[N] += dxN
         self.info.feedback_time = time.perf_counter() - t0
         return self.info
 
-    def _solve_qp(self, H: np.ndarray, gvec: np.ndarray, dx0: np.ndarray | None) -> np.ndarray | None:
+    def _feedback_native(self, x0: np.ndarray | None, p_last: np.ndarray | None, t0: float) -> QpInfo:
+        k = self._kernel
+        assert k is not None
         ocp = self.ocp
+        N, nu, nf = ocp.N, ocp.nu, self._nfree
+        if ocp.x0_fixed:
+            if x0 is None:
+                raise ValueError(f"{ocp.name}: feedback needs x0 (the initial state)")
+            np.subtract(x0, self._x[0], out=k.dx0)
+        if p_last is not None:
+            self._p[N] = p_last
+        rc = k.feedback(ocp.x0_fixed, p_last is not None)
+        self._prepared = False
+        self.info.status = int(rc)
+        self.info.iterations = max(int(rc), 0)
+        ok = rc >= 1
+        self.info.ok = ok
+        if not ok:
+            self.n_failures += 1
+            self._pending = None
+            k.act[:] = 0
+        else:
+            dw = k.dw.copy()
+            self._pending = (dw, k.dx0.copy() if ocp.x0_fixed else None)
+            if nu:
+                self._u[0] += dw[nf:nf + nu]
+            self._x[N] += k.dxN
+        self.info.feedback_time = time.perf_counter() - t0
+        return self.info
+
+    def _apply_pending(self) -> None:
+        """Finish the iterate update of the last feedback (deferred off the latency path)."""
+        if self._pending is None:
+            return
+        dw, dx0 = self._pending
+        self._pending = None
+        q, ocp = self._q, self.ocp
         nx, nu, N = ocp.nx, ocp.nu, ocp.N
-        nf, ns = self._nfree, self._ns
-        nw = self._nw
-        lb = np.empty(nw)
-        ub = np.empty(nw)
-        if nf:
-            lb[:nf] = self.lbx0 - self.x[0]
-            ub[:nf] = self.ubx0 - self.x[0]
+        dx = q["Gd"] @ dw + q["g_all"]
+        if dx0 is not None:
+            dx += q["Gx"] @ dx0
+        dx = dx.reshape(N + 1, nx)
+        self.x[:N] += dx[:N]  # x[N] was updated in feedback
         if nu:
-            lb[nf:] = (self.lbu[None, :] - self.u).ravel()
-            ub[nf:] = (self.ubu[None, :] - self.u).ravel()
+            du = dw[self._nfree:].reshape(N, nu)
+            self.u[1:] += du[1:]  # u[0] was updated in feedback
+
+    def iterate(self) -> tuple[np.ndarray, np.ndarray]:
+        """The fully updated iterate ``(x, u)`` (applies a deferred update)."""
+        self._apply_pending()
+        return self.x, self.u
+
+    def _solve_qp(self, H: np.ndarray, gvec: np.ndarray, dx0: np.ndarray | None) -> np.ndarray | None:
+        ocp, q = self.ocp, self._q
+        N, nw, ns = ocp.N, self._nw, self._ns
+        lb, ub = self._lb, self._ub
         if ns:
-            # general rows: lbx - s <= gsoft + Gsoft dw (+ G_x0 dx0) <= ubx + s, s >= 0
+            # general rows: lbx - s <= gs + Gs dw (+ Gsx dx0) <= ubx + s, s >= 0
             K = N * ns
-            base = self._gsoft.copy()
+            base = q["gs"].ravel()
             if dx0 is not None:
-                base += np.einsum("kij,j->ki", self._G_x0, dx0)
-            Grows = self._Gsoft.reshape(K, nw)
+                base = base + q["Gsx"] @ dx0
+            Grows = q["Gs"]
             S = np.tile(np.eye(ns), (N, 1))
             Hq = np.zeros((nw + ns, nw + ns))
             Hq[:nw, :nw] = H
             Hq[nw:, nw:] = np.eye(ns) * ocp.soft_weight[1]
             fq = np.concatenate([gvec, np.full(ns, ocp.soft_weight[0])])
-            Aup = np.hstack([Grows, -S])
-            Alo = np.hstack([Grows, S])
-            A = np.vstack([Aup, Alo])
-            bu = np.concatenate([np.tile(self.ubx, N) - base.ravel(), np.full(K, _INF)])
-            bl = np.concatenate([np.full(K, -_INF), np.tile(self.lbx, N) - base.ravel()])
-            lbv = np.concatenate([lb, np.zeros(ns)])
-            ubv = np.concatenate([ub, np.full(ns, _INF)])
-            bupper = np.concatenate([ubv, bu])
-            blower = np.concatenate([lbv, bl])
+            A = np.vstack([np.hstack([Grows, -S]), np.hstack([Grows, S])])
+            bu = np.concatenate([np.tile(self.ubx, N) - base, np.full(K, _INF)])
+            bl = np.concatenate([np.full(K, -_INF), np.tile(self.lbx, N) - base])
+            bupper = np.concatenate([ub, np.full(ns, _INF), bu])
+            blower = np.concatenate([lb, np.zeros(ns), bl])
             sense = np.zeros(bupper.shape[0], dtype=np.int32)
             x, _, flag, info = daqp.solve(Hq, fq, A, bupper, blower, sense)
             x = None if x is None else np.asarray(x)[:nw]
         else:
-            Aempty = np.zeros((0, nw))
-            sense = np.zeros(nw, dtype=np.int32)
-            x, _, flag, info = daqp.solve(H, gvec, Aempty, ub, lb, sense)
-            x = None if x is None else np.asarray(x)
+            x, _, flag, info = daqp.solve(H, gvec, self._A0, ub, lb, self._sense)
         self.info.status = int(flag)
         self.info.iterations = int(info.get("iterations", 0)) if isinstance(info, dict) else 0
         ok = flag == 1 and x is not None and bool(np.all(np.isfinite(x)))
@@ -374,7 +490,11 @@ class RtiSolver:
         The new last state is ``F(x_N, u_last, p_N)`` (u_last defaults to the last control).
         Stage parameters are shifted too; set the new last stage's parameters afterwards.
         """
+        self._apply_pending()
         N, nu = self.ocp.N, self.ocp.nu
+        if self._kernel is not None and nu:
+            a = self._kernel.act[self._nfree:]
+            a[:-nu] = a[nu:].copy()
         self.x[:-1] = self.x[1:]
         if nu:
             self.u[:-1] = self.u[1:]
@@ -385,11 +505,27 @@ class RtiSolver:
             self.x[-1] = x_last
         else:
             uN = self.u[-1] if nu else np.zeros(0)
-            self.x[-1] = np.asarray(self._F(self.x[-2], uN, self.p[-2])).ravel()
+            self.x[-1] = self.dynamics(self.x[-2], uN, self.p[-2])
         self._prepared = False
+
+    def dynamics(self, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """One shooting interval ``F(x, u, p)`` (native when available)."""
+        if self._kernel is not None:
+            return self._kernel.dynamics(np.ascontiguousarray(x, dtype=float),
+                                         np.ascontiguousarray(u, dtype=float),
+                                         np.ascontiguousarray(p, dtype=float))
+        return np.asarray(self._F(x, u, p)).ravel()
+
+    def terminal_residual(self, x: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """The terminal residual ``rN(x, p)`` (native when available)."""
+        if self._kernel is not None:
+            return self._kernel.terminal(np.ascontiguousarray(x, dtype=float),
+                                         np.ascontiguousarray(p, dtype=float))
+        return np.asarray(self.ocp.terminal_residual(x, p)).ravel()
 
     def cost(self, x0: np.ndarray | None = None) -> float:
         """Objective of the current iterate (least-squares part, no slack penalty)."""
+        self._apply_pending()
         ocp = self.ocp
         tot = 0.0
         for k in range(ocp.N):
@@ -408,6 +544,7 @@ class RtiSolver:
             self.feedback(x0=x0)
             if not self.info.ok:
                 raise RuntimeError(f"{self.ocp.name}: QP failed (status {self.info.status})")
+            self._apply_pending()
             step = max(np.abs(self.x - x_old).max(), np.abs(self.u - u_old).max() if self.u.size else 0.0)
             if step < tol:
                 return it
