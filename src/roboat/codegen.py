@@ -182,6 +182,8 @@ class NativeKernel:
             f.restype = ctypes.c_int
             f.argtypes = [vp] * nargs
         self._dyn, self._term = lib.roboat_dyn, lib.roboat_term
+        self._zero_u_ptr = ptr(self._zero_u)
+        self._xn_ptr = ptr(self._xn)
         self._row_x = self.X.strides[0]
         self._row_p = self.P.strides[0]
         self._row_u = self._U.strides[0]
@@ -204,9 +206,9 @@ class NativeKernel:
     def dynamics_row(self, kx: int, ku: int | None, kp: int) -> np.ndarray:
         """``F(X[kx], U[ku] (zeros if None), P[kp])``."""
         xp = self._prep_args[1] + kx * self._row_x
-        up = self._zero_u.ctypes.data if ku is None else self._prep_args[2] + ku * self._row_u
+        up = self._zero_u_ptr if ku is None else self._prep_args[2] + ku * self._row_u
         pp = self._prep_args[3] + kp * self._row_p
-        if self._dyn(self._prep_args[0], xp, up, pp, self._xn.ctypes.data, self._prep_args[13]):
+        if self._dyn(self._prep_args[0], xp, up, pp, self._xn_ptr, self._prep_args[13]):
             raise RuntimeError("RTI kernel: dynamics evaluation failed")
         return self._xn.copy()
 

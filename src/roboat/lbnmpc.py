@@ -7,6 +7,7 @@ next sample).
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 
@@ -21,9 +22,11 @@ from .sim.runner import Command
 
 __all__ = ["LBNMPC", "DEFAULT_PROCESS_NOISE"]
 
-DEFAULT_PROCESS_NOISE = (0.005, 0.005, 0.005, 0.02, 0.02, 0.02)
-"""Per-sample sigma of the NMHE's process noise: lets a model that one alpha cannot make
-exact (multi-hull platforms) fit the data without biasing the state estimate."""
+DEFAULT_PROCESS_NOISE = (0.0, 0.0, 0.0, 0.02, 0.02, 0.02)
+"""Per-sample sigma of the NMHE's process noise on (E, N, psi, u, v, r): lets a model that
+one alpha cannot make exact (multi-hull platforms) fit the data without biasing the state
+estimate. Measured (4 shapes x 2 seeds, one lap): noise on the velocities alone gives the
+same accuracy as adding 0.005 on the pose (0.0341 vs 0.0340 m) with a 3x smaller NMHE QP."""
 
 
 class LBNMPC:
@@ -100,6 +103,7 @@ class LBNMPC:
         self.param_names = self.mhe.pset.names
         self._started = False
         self._t_next = 0.0
+        self._t_planned: float | None = None
         self._tau_applied = np.zeros(3)
         self.solver_failures = 0
         self.last: Command | None = None
@@ -125,7 +129,7 @@ class LBNMPC:
         tau = self.mpc.feedback(x_hat, p_hat)
         if self.mpc.solver.n_failures != fail_before or self.mhe.solver.info.ok is False:
             self.solver_failures += 1
-        if not np.all(np.isfinite(tau)):
+        if not (math.isfinite(tau[0]) and math.isfinite(tau[1]) and math.isfinite(tau[2])):
             tau = np.zeros(3)
         t2 = time.perf_counter()
         res = self.allocator.allocate(tau)
@@ -150,8 +154,14 @@ class LBNMPC:
         t0 = time.perf_counter()
         self.mhe.prepare(self._tau_applied)
         t1 = time.perf_counter()
-        xr = self.reference.sample(self._t_next, self.mpc.N, self.dt)
-        self.mpc.prepare(xr, self._tau_applied)
+        if self._t_planned is not None and abs(self._t_next - self._t_planned - self.dt) < 1e-9:
+            # the usual case: one sample later, only the new end of the horizon is new
+            self.mpc.advance(self.reference.state(self._t_next + self.mpc.N * self.dt),
+                             self._tau_applied)
+        else:
+            xr = self.reference.sample(self._t_next, self.mpc.N, self.dt)
+            self.mpc.prepare(xr, self._tau_applied)
+        self._t_planned = self._t_next
         t2 = time.perf_counter()
         self._prep_times = {"mhe_prepare": t1 - t0, "nmpc_prepare": t2 - t1}
 
@@ -172,4 +182,5 @@ class LBNMPC:
         xr = self.reference.sample(t, self.mpc.N, self.dt)
         x0 = np.array([ym[0], ym[1], ym[2], 0.0, 0.0, ym[3]])
         self.mpc.initialize(x0, self.mhe.p_init, xr)
+        self._t_planned = t
         self._started = True

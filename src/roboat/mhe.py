@@ -14,6 +14,7 @@ what is there.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import casadi as ca
@@ -21,7 +22,6 @@ import numpy as np
 
 from .dynamics import ParameterSet, cvdm_rhs_sym, parameter_set, rk4
 from .rti import LsqOcp, RtiSolver
-from .sim.sensors import wrap_angle
 from .vessel import ROBOAT_HULL, Hull
 
 __all__ = ["NMHE", "PAPER_ARRIVAL_VAR", "PAPER_SIGMA"]
@@ -53,7 +53,8 @@ class NMHE:
     arrival_var : sequence of 6 float
         Arrival variances of the state (eq. 22).
     process_noise : sequence of 6 float, optional
-        Per-sample sigma of an additive disturbance on each state; None = exact model.
+        Per-sample sigma of an additive disturbance on each state (E, N, psi, u, v, r);
+        a zero gives that state no disturbance variable. None = exact model (paper).
     p_init : sequence of float, optional
         Initial parameters (default: the parameter set's default, a single hull).
     fixed_params : bool
@@ -98,7 +99,15 @@ class NMHE:
         if np.any(self.p_init < lo) or np.any(self.p_init > hi):
             raise ValueError(f"p_init {self.p_init} outside the bounds [{lo}, {hi}] of {self.pset.names}")
         self.fixed_params = bool(fixed_params)
-        self.process_noise = None if process_noise is None else np.asarray(process_noise, float)
+        if process_noise is None:
+            self.process_noise, self._w_idx = None, np.zeros(0, dtype=int)
+        else:
+            pn = np.asarray(process_noise, dtype=float)
+            if pn.shape != (6,) or np.any(~np.isfinite(pn)) or np.any(pn < 0):
+                raise ValueError("process_noise must be 6 finite sigmas >= 0 for (E, N, psi, u, v, r) "
+                                 f"(got {process_noise!r}); 0 means no disturbance on that state")
+            self._w_idx = np.flatnonzero(pn > 0)
+            self.process_noise = pn if self._w_idx.size else None
         self.solver = RtiSolver(self._build(int(integrator_steps)), compiled=compiled)
         s = self.solver
         vmax = np.array([3.0, 3.0, 3.0])
@@ -108,15 +117,15 @@ class NMHE:
             s.lbx0[6:] = self.p_init
             s.ubx0[6:] = self.p_init
         if self.process_noise is not None:
-            s.lbu = -10 * self.process_noise
-            s.ubu = 10 * self.process_noise
+            s.lbu = -10 * self.process_noise[self._w_idx]
+            s.ubu = 10 * self.process_noise[self._w_idx]
         self.n_samples = 0
         self.dropped_measurements = 0
 
     # ------------------------------------------------------------------ model
     def _build(self, steps: int) -> LsqOcp:
         nz, npar, hull, pset = self.nz, self.pset.n, self.hull, self.pset
-        nw = 0 if self.process_noise is None else 6
+        nw = int(self._w_idx.size)
         z = ca.SX.sym("z", nz)
         w = ca.SX.sym("w", nw)
         p = ca.SX.sym("p", _NY + _NY + 3)  # y, weights, tau
@@ -124,12 +133,14 @@ class NMHE:
         x, par = z[:6], z[6:]
         xn = rk4(lambda xx, uu: cvdm_rhs_sym(xx, uu, par, hull, pset), x, tau, self.Ts, steps)
         if nw:
-            xn = xn + w
+            sel = np.zeros((6, nw))
+            sel[self._w_idx, np.arange(nw)] = 1.0
+            xn = xn + ca.mtimes(ca.DM(sel), w)
         F = ca.Function("mhe_F", [z, w, p], [ca.vertcat(xn, par)])
         h = ca.vertcat(x[0], x[1], x[2], x[5])
         res = wt * (y - h)
         if nw:
-            res_stage = ca.vertcat(res, w / self.process_noise)
+            res_stage = ca.vertcat(res, w / self.process_noise[self._w_idx])
         else:
             res_stage = res
         r = ca.Function("mhe_r", [z, w, p], [res_stage])
@@ -171,18 +182,21 @@ class NMHE:
         Missing or non-finite entries get zero weight (the estimator predicts through
         them). Returns ``(x_hat, p_hat)``.
         """
-        y = np.asarray(y, dtype=float)[:_NY].copy()
         s = self.solver
         xN = s.x[-1]
-        mask = np.isfinite(y)
-        if not mask[:3].all():
+        pred = (xN[0], xN[1], xN[2], xN[5])
+        vals = [float(v) for v in y[:_NY]]
+        ok = [math.isfinite(v) for v in vals]
+        if not (ok[0] and ok[1] and ok[2]):
             self.dropped_measurements += 1
-        y[2] = xN[2] + wrap_angle(y[2] - xN[2]) if mask[2] else xN[2]
-        pred = xN[[0, 1, 2, 5]]
-        y = np.where(mask, y, pred)
+        if ok[2]:  # unwrap the sensor's heading against the prediction
+            d = (vals[2] - pred[2] + math.pi) % (2 * math.pi) - math.pi
+            vals[2] = pred[2] + d
         pl = s.p[-1].copy()
-        pl[:_NY] = y
-        pl[_NY:2 * _NY] = self.w_meas * mask
+        wm = self.w_meas
+        for i in range(_NY):
+            pl[i] = vals[i] if ok[i] else pred[i]
+            pl[_NY + i] = wm[i] if ok[i] else 0.0
         s.feedback(p_last=pl)
         self.n_samples += 1
         return self.x_hat, self.p_hat
@@ -195,7 +209,7 @@ class NMHE:
         # arrival prior: the estimate of the sample that becomes the window start
         s.p0[: self.nz] = s.x[1]
         s.p[-1, 2 * _NY:] = tau  # the interval that starts now
-        z_next = s.dynamics(s.x[-1], np.zeros(s.ocp.nu), s.p[-1])
+        z_next = s.dynamics_last()
         s.shift(x_last=z_next, u_last=np.zeros(s.ocp.nu) if s.ocp.nu else None)
         pl = s.p[-1]
         pl[:_NY] = z_next[[0, 1, 2, 5]]

@@ -195,9 +195,23 @@ class NMPC:
         return self.solver.u[0].copy()
 
     def prepare(self, x_ref_next: np.ndarray, u_applied: np.ndarray) -> None:
-        """Shift to the next sample, set its reference and linearise."""
+        """Shift to the next sample, set its whole reference (N+1, 6) and linearise."""
         s = self.solver
-        s.u_prev = np.asarray(u_applied, dtype=float)
+        s.u_prev = u_applied
         s.shift()
         self.set_reference(x_ref_next, psi_now=float(s.x[0, 2]))
+        s.prepare()
+
+    def advance(self, x_ref_last: np.ndarray, u_applied: np.ndarray) -> None:
+        """Shift by one sample when the reference moves on by exactly one step: only the
+        new last reference point is given (the others are shifted). Then linearise."""
+        s = self.solver
+        s.u_prev = u_applied
+        s.shift()
+        p = s.p
+        N = self.N
+        p[N - 1, 6:12] = self._q  # the old terminal stage becomes a running stage
+        p[N, :6] = x_ref_last
+        psi_prev = p[N - 1, 2]
+        p[N, 2] += 2 * np.pi * round((psi_prev - p[N, 2]) / (2 * np.pi))
         s.prepare()

@@ -504,9 +504,19 @@ class RtiSolver:
         if x_last is not None:
             self.x[-1] = x_last
         else:
-            uN = self.u[-1] if nu else np.zeros(0)
-            self.x[-1] = self.dynamics(self.x[-2], uN, self.p[-2])
+            if self._kernel is not None:
+                self._x[-1] = self._kernel.dynamics_row(N - 1, N - 1 if nu else None, N - 1)
+            else:
+                uN = self.u[-1] if nu else np.zeros(0)
+                self.x[-1] = self.dynamics(self.x[-2], uN, self.p[-2])
         self._prepared = False
+
+    def dynamics_last(self) -> np.ndarray:
+        """``F(x_N, 0, p_N)``: the prediction one interval past the window (native fast path)."""
+        N = self.ocp.N
+        if self._kernel is not None:
+            return self._kernel.dynamics_row(N, None, N)
+        return self.dynamics(self._x[N], np.zeros(self.ocp.nu), self._p[N])
 
     def dynamics(self, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
         """One shooting interval ``F(x, u, p)`` (native when available)."""
