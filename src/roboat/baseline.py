@@ -20,6 +20,16 @@ from .sim.sensors import wrap_angle
 __all__ = ["BaselineController"]
 
 
+def _fail(ctrl: object, index: int) -> None:
+    alloc = ctrl.allocator  # type: ignore[attr-defined]
+    n = alloc.f_max.shape[0]
+    if not 0 <= int(index) < n:
+        raise ValueError(f"thruster index must be in [0, {n - 1}] (got {index!r})")
+    lo, hi = alloc.f_min.copy(), alloc.f_max.copy()
+    lo[int(index)] = hi[int(index)] = 0.0
+    ctrl.allocator = alloc.with_limits(lo, hi)  # type: ignore[attr-defined]
+
+
 class BaselineController:
     """LOS guidance + PID, time-indexed like the LB-NMPC.
 
@@ -68,8 +78,14 @@ class BaselineController:
         self._t_prev: float | None = None
 
     def set_platform(self, platform: Platform) -> None:
-        """Switch to a new platform (after latch/unlatch)."""
+        """Switch to a new platform (after latch/unlatch); integrators are kept."""
+        integ, psi, t_prev = self._integ.copy(), self._psi, self._t_prev
         self.__init__(platform, self.reference, **self._options)  # type: ignore[misc]
+        self._integ, self._psi, self._t_prev = integ, psi, t_prev
+
+    def fail_thruster(self, index: int) -> None:
+        """Thruster ``index`` is known to have failed: allocate around it."""
+        _fail(self, index)
 
     def step(self, t: float, y: np.ndarray) -> Command:
         """One sample: measurement ``y`` (eq. 10c) -> thruster forces."""

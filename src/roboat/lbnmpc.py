@@ -114,6 +114,20 @@ class LBNMPC:
         """Samples whose pose measurement was missing or rejected."""
         return self.mhe.dropped_measurements
 
+    # ------------------------------------------------------------------ reconfiguration
+    def set_platform(self, platform: Platform) -> None:
+        """The platform changed (a hull latched or unlatched): new ``B`` and thruster
+        limits for coordination. The model is not told the new alpha: the NMHE learns it."""
+        self.platform = platform
+        self.allocator = Allocator(platform.B, -platform.f_max, platform.f_max)
+
+    def fail_thruster(self, index: int) -> None:
+        """Thruster ``index`` (0-based over the platform) is known to have failed: it is
+        removed from allocation and the others take its share."""
+        from .baseline import _fail
+
+        _fail(self, index)
+
     # ------------------------------------------------------------------ phases
     def feedback(self, t: float, y: np.ndarray) -> Command:
         """Measurement ``y = [E, N, psi, r, tau_u, tau_v, tau_r]`` -> thruster forces."""
