@@ -6,6 +6,8 @@ The controller never sees this model: it has the platform's true inertia and dam
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..platform import Platform
@@ -67,6 +69,9 @@ class Plant:
         self._M = np.array(platform.mass_matrix)
         self._Minv = np.linalg.inv(self._M)
         self._D = np.array(platform.damping_matrix)
+        self._Ml = [float(v) for v in self._M.ravel()]
+        self._Dl = [float(v) for v in self._D.ravel()]
+        self._Mil = [float(v) for v in self._Minv.ravel()]
         self.f_max = platform.f_max.copy()
         self.working = np.ones(platform.n_thrusters, dtype=bool)
         self.f_actual = np.zeros(platform.n_thrusters)
@@ -88,6 +93,24 @@ class Plant:
         f = np.clip(f, -self.f_max, self.f_max)
         f = np.where(f < 0, self.reverse_efficiency * f, f)
         return np.where(self.working, f, 0.0)
+
+    def _rhs_scalar(self, x: list[float], t0: float, t1: float, t2: float) -> list[float]:
+        """The same right-hand side on Python floats (no drag list): ~5x faster for 3x3."""
+        c, s = math.cos(x[2]), math.sin(x[2])
+        ce, cn = self._cur
+        uc = c * ce + s * cn
+        vc = -s * ce + c * cn
+        u, v, r = x[3] - uc, x[4] - vc, x[5]
+        M, D, Mi = self._Ml, self._Dl, self._Mil
+        a1 = M[0] * u + M[1] * v + M[2] * r
+        a2 = M[3] * u + M[4] * v + M[5] * r
+        q0 = t0 + a2 * r - (D[0] * u + D[1] * v + D[2] * r)
+        q1 = t1 - a1 * r - (D[3] * u + D[4] * v + D[5] * r)
+        q2 = t2 - (a2 * u - a1 * v) - (D[6] * u + D[7] * v + D[8] * r)
+        return [c * x[3] - s * x[4], s * x[3] + c * x[4], r,
+                Mi[0] * q0 + Mi[1] * q1 + Mi[2] * q2 + r * vc,
+                Mi[3] * q0 + Mi[4] * q1 + Mi[5] * q2 - r * uc,
+                Mi[6] * q0 + Mi[7] * q1 + Mi[8] * q2]
 
     def _rhs(self, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
         c, s = np.cos(x[2]), np.sin(x[2])
@@ -117,6 +140,8 @@ class Plant:
         h = duration / n
         f_sum = np.zeros_like(target)
         lag = self.thruster_lag
+        if lag == 0 and self.waves is None and self.quadratic_drag is None:
+            return self._advance_fast(target, n, h)
         for _ in range(n):
             if lag > 0:
                 self.f_actual = target + (self.f_actual - target) * np.exp(-h / lag)
@@ -134,3 +159,21 @@ class Plant:
             self.x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             self.t += h
         return f_sum / n
+
+    def _advance_fast(self, f: np.ndarray, n: int, h: float) -> np.ndarray:
+        """Constant thrust, no waves or drag terms: RK4 on Python floats."""
+        self.f_actual = f
+        t0, t1, t2 = (float(v) for v in self._B @ f)
+        self._cur = (float(self.current[0]), float(self.current[1]))
+        x = [float(v) for v in self.x]
+        rhs = self._rhs_scalar
+        h2, h6 = h / 2, h / 6
+        for _ in range(n):
+            k1 = rhs(x, t0, t1, t2)
+            k2 = rhs([x[i] + h2 * k1[i] for i in range(6)], t0, t1, t2)
+            k3 = rhs([x[i] + h2 * k2[i] for i in range(6)], t0, t1, t2)
+            k4 = rhs([x[i] + h * k3[i] for i in range(6)], t0, t1, t2)
+            x = [x[i] + h6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in range(6)]
+        self.x = np.array(x)
+        self.t += n * h
+        return f.copy()
