@@ -22,6 +22,8 @@ from .sim.runner import Command
 
 __all__ = ["LBNMPC", "DEFAULT_PROCESS_NOISE"]
 
+_VMAX = 3.0  # m/s and rad/s: beyond any surface platform of this kind
+
 DEFAULT_PROCESS_NOISE = (0.0, 0.0, 0.0, 0.02, 0.02, 0.02)
 """Per-sample sigma of the NMHE's process noise on (E, N, psi, u, v, r): lets a model that
 one alpha cannot make exact (multi-hull platforms) fit the data without biasing the state
@@ -138,13 +140,21 @@ class LBNMPC:
         if not self._started:
             self._start(t, y)
         x_hat, p_hat = self.mhe.feedback(y[:4])
+        if not (np.isfinite(x_hat).all() and np.isfinite(p_hat).all()):
+            x_hat, p_hat = self._recover_estimator(t, y)
+        if abs(x_hat[3]) > _VMAX or abs(x_hat[4]) > _VMAX or abs(x_hat[5]) > _VMAX:
+            x_hat = x_hat.copy()  # an implausible velocity estimate never reaches the NMPC
+            np.clip(x_hat[3:], -_VMAX, _VMAX, out=x_hat[3:])
         t1 = time.perf_counter()
         fail_before = self.mpc.solver.n_failures
         tau = self.mpc.feedback(x_hat, p_hat)
         if self.mpc.solver.n_failures != fail_before or self.mhe.solver.info.ok is False:
+            # the QP failed: the shifted previous plan's first input is used
             self.solver_failures += 1
         if not (math.isfinite(tau[0]) and math.isfinite(tau[1]) and math.isfinite(tau[2])):
+            self.solver_failures += 1
             tau = np.zeros(3)
+            self._restart_mpc(t, x_hat, p_hat)
         t2 = time.perf_counter()
         res = self.allocator.allocate(tau)
         self._tau_applied = res.tau
@@ -186,6 +196,25 @@ class LBNMPC:
         return cmd
 
     # ------------------------------------------------------------------ internals
+    def _recover_estimator(self, t: float, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The NMHE iterate became non-finite: restart it from the last good estimate."""
+        self.solver_failures += 1
+        last = self.last
+        if last is not None and last.x_hat is not None and np.isfinite(last.x_hat).all():
+            start = np.array([last.x_hat[0], last.x_hat[1], last.x_hat[2], last.x_hat[5]])
+            p = np.asarray(last.alpha, dtype=float)
+        else:
+            start = np.nan_to_num(np.asarray(y[:4], dtype=float))
+            p = self.mhe.p_init
+        self.mhe.initialize(start, p)
+        return self.mhe.x_hat, self.mhe.p_hat
+
+    def _restart_mpc(self, t: float, x_hat: np.ndarray, p_hat: np.ndarray) -> None:
+        xr = self.reference.sample(t, self.mpc.N, self.dt)
+        self.mpc.initialize(x_hat, p_hat, xr)
+        self._t_planned = t - self.dt
+
+
     def _start(self, t: float, y: np.ndarray) -> None:
         ym = y[:4].copy()
         if not np.all(np.isfinite(ym[:3])):

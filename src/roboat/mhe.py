@@ -33,6 +33,7 @@ PAPER_ARRIVAL_VAR = (10.0, 10.0, 6.28, 1.0, 1.0, 10.0)
 parameter set)."""
 
 _NY = 4  # measured rows: E, N, psi, r
+_RANGE = (1e5, 1e5, 1e4, 10.0)  # a measurement beyond these is not a measurement
 
 
 class NMHE:
@@ -66,6 +67,11 @@ class NMHE:
         alpha as in eq. 22). Smaller values give a smoother, slower estimate.
     compiled : bool
         Use the native (generated C) preparation kernel; False: CasADi VM.
+    outlier_gate, heading_gate, yaw_rate_gate : float
+        Innovation gates (m, rad, rad/s) beyond which a measurement is rejected as
+        implausible (10, 10 and 50 sigma of the paper's sensors).
+    resync_after : int
+        Consecutive rejections after which measurements are trusted again.
     """
 
     def __init__(self, hull: Hull = ROBOAT_HULL, N: int = 15, Ts: float = 0.2,
@@ -74,7 +80,8 @@ class NMHE:
                  process_noise: Sequence[float] | None = None,
                  p_init: Sequence[float] | None = None, fixed_params: bool = False,
                  integrator_steps: int = 1, param_arrival_var: Sequence[float] | None = None,
-                 compiled: bool = True):
+                 compiled: bool = True, outlier_gate: float = 0.5, heading_gate: float = 0.7,
+                 yaw_rate_gate: float = 0.5, resync_after: int = 5):
         if int(N) != N or N < 1:
             raise ValueError(f"NMHE horizon N must be an integer >= 1 (got {N!r})")
         if not Ts > 0:
@@ -121,6 +128,15 @@ class NMHE:
             s.ubu = 10 * self.process_noise[self._w_idx]
         self.n_samples = 0
         self.dropped_measurements = 0
+        self.rejected_measurements = 0
+        self._rejected_run = 0
+        self._missing_run = 0
+        self.gates = (float(outlier_gate), float(heading_gate), float(yaw_rate_gate))
+        if not all(g > 0 for g in self.gates):
+            raise ValueError(f"outlier_gate, heading_gate and yaw_rate_gate must be > 0 (got {self.gates})")
+        if int(resync_after) != resync_after or resync_after < 1:
+            raise ValueError(f"resync_after must be an integer >= 1 (got {resync_after!r})")
+        self.resync_after = int(resync_after)
 
     # ------------------------------------------------------------------ model
     def _build(self, steps: int) -> LsqOcp:
@@ -174,24 +190,49 @@ class NMHE:
         s.p[:, :_NY] = z0[[0, 1, 2, 5]]
         s.p0 = np.concatenate([z0, self.w_arrival])
         self.n_samples = 0
+        self._rejected_run = 0
+        self._missing_run = 0
         s.prepare()
 
     def feedback(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Fuse the newest measurement ``y = [E, N, psi (wrapped), r]``.
 
-        Missing or non-finite entries get zero weight (the estimator predicts through
-        them). Returns ``(x_hat, p_hat)``.
+        Missing or non-finite entries get zero weight, and so do implausible ones: a
+        position more than ``outlier_gate`` metres, a heading more than
+        ``heading_gate`` rad, or a yaw rate more than ``yaw_rate_gate`` rad/s from the
+        prediction (the estimator predicts through them). After ``resync_after``
+        consecutive rejections the measurements are accepted again (the prediction, not
+        the sensor, was wrong). Returns ``(x_hat, p_hat)``.
         """
         s = self.solver
         xN = s.x[-1]
         pred = (xN[0], xN[1], xN[2], xN[5])
         vals = [float(v) for v in y[:_NY]]
-        ok = [math.isfinite(v) for v in vals]
-        if not (ok[0] and ok[1] and ok[2]):
-            self.dropped_measurements += 1
+        # finite and physically possible (positions within 100 km, yaw rate below 10 rad/s)
+        ok = [math.isfinite(v) and abs(v) <= lim for v, lim in zip(vals, _RANGE)]
         if ok[2]:  # unwrap the sensor's heading against the prediction
             d = (vals[2] - pred[2] + math.pi) % (2 * math.pi) - math.pi
             vals[2] = pred[2] + d
+        if self.n_samples and self._rejected_run < self.resync_after:
+            g = self.gates
+            bad = False
+            # the position gate widens while no position arrives (0.5 m/s of drift)
+            gate_pos = g[0] + 0.5 * self.Ts * self._missing_run
+            if ok[0] and ok[1] and math.hypot(vals[0] - pred[0], vals[1] - pred[1]) > gate_pos:
+                ok[0] = ok[1] = False
+                bad = True
+            if ok[2] and abs(vals[2] - pred[2]) > g[1]:
+                ok[2], bad = False, True
+            if ok[3] and abs(vals[3] - pred[3]) > g[2]:
+                ok[3], bad = False, True
+            if bad:
+                self.rejected_measurements += 1
+            self._rejected_run = self._rejected_run + 1 if bad else 0
+        else:
+            self._rejected_run = 0
+        if not (ok[0] and ok[1] and ok[2]):
+            self.dropped_measurements += 1
+        self._missing_run = 0 if (ok[0] and ok[1]) else self._missing_run + 1
         pl = s.p[-1].copy()
         wm = self.w_meas
         for i in range(_NY):

@@ -68,6 +68,12 @@ is unknown (the message lists the keys of the kind).
 
     [plant]
     dt = 0.01                # truth-plant RK4 step (s), in (0, 0.02]
+
+    # [[events]]             # any number of faults / reconfigurations: roboat.sim.events
+    # t = 40.0               # time (s), in [0, duration]; then the kind and its keys:
+    # kind = "latch"         # thruster_failure (hull, thruster, known) | sensor_dropout
+    # cell = [1, 1]          # (duration) | outlier (size, direction) | nan_measurement |
+    #                        # latch (cell) | unlatch (hull) | current_change (current)
 """
 
 from __future__ import annotations
@@ -76,7 +82,7 @@ import json
 import math
 import sys
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -90,6 +96,7 @@ else:  # pragma: no cover - Python 3.10
 from .platform import SHAPES, Platform, PlatformError
 from .reference import FigureEight, Racetrack, Reference, Waypoints
 from .results import RunResult
+from .sim.events import Event, EventError, events_from_tables
 
 __all__ = ["Scenario", "ScenarioError", "load_scenario", "simulate", "PlatformConfig", "PathConfig",
            "SensorsConfig", "WavesConfig", "DisturbanceConfig", "ControllerConfig", "InitialConfig",
@@ -277,6 +284,7 @@ class Scenario:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     initial: InitialConfig = field(default_factory=InitialConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
+    events: tuple[Event, ...] = _f((), _any)  # checked with the platform: _read_events
     source: str = field(default="scenario", compare=False, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -285,7 +293,8 @@ class Scenario:
             if isinstance(v, dict):
                 return {k: clean(x) for k, x in v.items() if x is not None}
             return [clean(x) for x in v] if isinstance(v, (list, tuple)) else v
-        return clean({k: v for k, v in asdict(self).items() if k != "source"})
+        return clean({k: v for k, v in asdict(self).items()
+                      if k != "source" and (k != "events" or self.events)})
 
     def build_platform(self) -> Platform:
         """The :class:`~roboat.platform.Platform` of ``[platform]``."""
@@ -419,8 +428,13 @@ def _from_dict(data: Any, src: str) -> Scenario:
     if sc.controller.dt < sc.plant.dt:
         raise ScenarioError(f"{src}: controller.dt must be >= plant.dt = {sc.plant.dt:g} "
                             f"(got {sc.controller.dt:g})")
-    sc.build_reference()  # waypoint fillets etc. are checked by the reference itself
-    return sc
+    end = sc.build_reference().end_time  # waypoint fillets etc. are checked by the reference
+    try:
+        events = events_from_tables(data.get("events", []), sc.build_platform(),
+                                    sc.duration if sc.duration is not None else end)
+    except EventError as exc:
+        raise ScenarioError(f"{src}: {exc}") from None
+    return replace(sc, events=events)
 
 
 def load_scenario(scenario: str | Path | Mapping[str, Any] | Scenario) -> Scenario:
@@ -472,7 +486,8 @@ def simulate(scenario: Scenario | str | Path | Mapping[str, Any],
     progress : callable, optional
         Called with the fraction done after each control sample.
     events : sequence
-        Events for :func:`roboat.sim.run_closed_loop` (latching, faults, ...).
+        More events for :func:`roboat.sim.run_closed_loop` (latching, faults, ...), run
+        with the scenario's ``[[events]]``.
 
     Returns
     -------
@@ -498,4 +513,4 @@ def simulate(scenario: Scenario | str | Path | Mapping[str, Any],
             "name": sc.name, "platform": platform.name,
             "alpha_names": list(getattr(controller, "param_names", None) or [])}
     return run_closed_loop(plant, sensors, controller, reference, duration, dt=sc.controller.dt,
-                           events=events, progress=progress, meta=meta)
+                           events=(*sc.events, *events), progress=progress, meta=meta)

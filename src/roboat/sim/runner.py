@@ -71,10 +71,15 @@ def run_closed_loop(
     dt : float
         Control period (s); 0.2 in the paper.
     events : sequence
-        Objects with ``t`` and ``apply(loop)``; applied once when time reaches ``t``.
-        ``loop`` is a dict with the ``plant``, ``sensors``, ``controller`` and ``state``.
+        Objects with ``t`` and ``apply(loop)`` (see :mod:`roboat.sim.events`); applied
+        once, in time order, at the first sample with time >= ``t``. ``loop`` is a dict
+        with the ``plant``, ``sensors``, ``controller`` and ``state``. An event with
+        ``corrupt(t, y) -> y`` then corrupts the measurement ``[E, N, psi, r]`` of that
+        sample and of every later one with time < ``t + duration`` (its ``duration``
+        attribute; 0 or absent: that one sample).
     measurement_hook : callable, optional
-        ``hook(t, y) -> y`` to corrupt measurements (faults).
+        ``hook(t, y) -> y`` to corrupt measurements (faults); called after the events'
+        ``corrupt``.
     progress : callable, optional
         Called with the fraction done after each sample.
     """
@@ -95,6 +100,7 @@ def run_closed_loop(
     meta["dt"] = dt
     meta["planned_duration"] = duration
     pending = sorted(events, key=lambda e: e.t)
+    corrupting: list[Any] = []  # applied events still corrupting measurements
     state: dict[str, Any] = {"counters": {}, "platform_log": []}
     loop = {"plant": plant, "sensors": sensors, "controller": controller, "state": state}
     tau_prev = np.zeros(3)
@@ -106,9 +112,22 @@ def run_closed_loop(
             while pending and pending[0].t <= t + 1e-9:
                 ev = pending.pop(0)
                 ev.apply(loop)
-                state["platform_log"].append({"t": t, "event": getattr(ev, "kind", type(ev).__name__)})
+                entry = {"t": t, "event": getattr(ev, "kind", type(ev).__name__)}
+                if callable(getattr(ev, "describe", None)):
+                    entry["description"] = ev.describe()
+                entry["cells"] = [list(c) for c in plant.platform.cells]
+                state["platform_log"].append(entry)
+                if callable(getattr(ev, "corrupt", None)):
+                    corrupting.append(ev)
             x = plant.x.copy()
             ym = sensors.measure(x)
+            if corrupting:
+                for ev in corrupting:
+                    ym = np.asarray(ev.corrupt(t, ym), dtype=float)
+                counters = state["counters"]
+                counters["corrupted_measurements"] = counters.get("corrupted_measurements", 0) + 1
+                corrupting = [ev for ev in corrupting
+                              if t + dt < ev.t + float(getattr(ev, "duration", 0.0) or 0.0) - 1e-9]
             if measurement_hook is not None:
                 ym = measurement_hook(t, ym)
             y = np.concatenate([ym, tau_prev])
