@@ -91,7 +91,7 @@ def test_frozen_parameters_stay_fixed():
 def test_bad_options_are_rejected_with_the_field_name():
     with pytest.raises(ValueError, match="sigma"):
         NMHE(sigma=(0.05, 0.05, 0.07))
-    with pytest.raises(ValueError, match="p_init"):
+    with pytest.raises(ValueError, match="alpha0"):
         NMHE(p_init=[20.0])
     with pytest.raises(ValueError, match="learn"):
         NMHE(learn="beta")

@@ -184,6 +184,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out_dir = Path(args.out) if args.out else Path("runs") / _safe_name(sc.name)
     if out_dir.exists() and not out_dir.is_dir():
         raise _UsageError(f"--out {str(out_dir)!r} exists and is not a directory")
+    try:  # fail before the simulation, not after it
+        out_dir.mkdir(parents=True, exist_ok=True)
+        probe = out_dir / ".roboat_write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise _UsageError(f"cannot write results to {str(out_dir)!r}: {exc}") from None
     reference = sc.build_reference()
     duration = sc.duration if sc.duration is not None else reference.end_time
     if not args.quiet:
@@ -206,6 +213,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not args.quiet:
         _print_metrics(result.metrics(), sys.stdout)
     sys.stdout.write(f"results written to {out_dir} ({', '.join(p.name for p in written)})\n")
+    m = result.metrics()
+    if m.get("solver_failures"):
+        sys.stderr.write(f"{_PROG}: warning: {m['solver_failures']} of {m['n_samples']} samples fell back "
+                         "to the previous plan (QP failure); check the scenario (initial offset, limits)\n")
     if result.completed:
         return EXIT_OK
     err = result.meta.get("error") or "the run ended early"

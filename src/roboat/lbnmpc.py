@@ -68,6 +68,8 @@ class LBNMPC:
         RK4 steps per sample interval in both models.
     alpha_arrival_var : float or sequence, optional
         NMHE arrival variance of the learned parameters (paper: 0.25).
+    mhe_horizon : int, optional
+        NMHE window length if different from ``horizon``.
     compiled : bool
         Native preparation kernels (generated C, compiled once and cached); False uses
         the CasADi virtual machine (same results, slower).
@@ -82,7 +84,15 @@ class LBNMPC:
                  area: Sequence[float] | None = None,
                  speed_limits: Sequence[float] | None = None, integrator_steps: int = 1,
                  alpha_arrival_var: Sequence[float] | float | None = None,
-                 compiled: bool = True):
+                 compiled: bool = True, mhe_horizon: int | None = None):
+        if not isinstance(platform, Platform):
+            raise TypeError(f"platform must be a roboat Platform (got {type(platform).__name__})")
+        if not hasattr(reference, "sample"):
+            raise TypeError(f"reference must be a roboat Reference (got {type(reference).__name__})")
+        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
+            raise ValueError(f"dt must be a number of seconds > 0 (got {dt!r})")
+        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
+            raise ValueError(f"horizon must be an integer >= 1 (got {horizon!r})")
         self.platform = platform
         self.reference = reference
         self.dt = float(dt)
@@ -91,7 +101,7 @@ class LBNMPC:
                 raise ValueError(f"process_noise must be 'default', None or 6 sigmas (got {process_noise!r})")
             process_noise = DEFAULT_PROCESS_NOISE
         p_init = None if alpha0 is None else np.atleast_1d(np.asarray(alpha0, dtype=float))
-        self.mhe = NMHE(platform.hull, N=horizon, Ts=dt, learn=learn, sigma=sigma,
+        self.mhe = NMHE(platform.hull, N=horizon if mhe_horizon is None else mhe_horizon, Ts=dt, learn=learn, sigma=sigma,
                         process_noise=process_noise, p_init=p_init, fixed_params=freeze_alpha,
                         integrator_steps=integrator_steps,
                         param_arrival_var=None if alpha_arrival_var is None
@@ -190,9 +200,20 @@ class LBNMPC:
         self._prep_times = {"mhe_prepare": t1 - t0, "nmpc_prepare": t2 - t1}
 
     def step(self, t: float, y: np.ndarray) -> Command:
-        """:meth:`feedback` then :meth:`prepare` (one controller sample)."""
+        """:meth:`feedback` then :meth:`prepare` (one controller sample).
+
+        The command's ``timing`` then holds this sample's feedback and the preparation
+        that followed it (``total`` = the whole sample's compute). Used separately,
+        :meth:`feedback` reports the preparation done before it.
+        """
         cmd = self.feedback(t, y)
         self.prepare()
+        tm = cmd.timing
+        tm.update(self._prep_times)
+        tm["mhe"] = tm["mhe_feedback"] + tm["mhe_prepare"]
+        tm["nmpc"] = tm["nmpc_feedback"] + tm["nmpc_prepare"]
+        tm["prepare"] = tm["mhe_prepare"] + tm["nmpc_prepare"]
+        tm["total"] = tm["feedback"] + tm["prepare"]
         return cmd
 
     # ------------------------------------------------------------------ internals

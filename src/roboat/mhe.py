@@ -101,10 +101,12 @@ class NMHE:
         self.w_arrival = np.sqrt(1.0 / arr)
         self.p_init = np.asarray(self.pset.default if p_init is None else p_init, dtype=float)
         if self.p_init.shape != (npar,):
-            raise ValueError(f"p_init must have {npar} entries {self.pset.names} (got {self.p_init})")
+            raise ValueError(f"alpha0 (initial {', '.join(self.pset.names)}) must have {npar} "
+                             f"entries (got {self.p_init})")
         lo, hi = np.asarray(self.pset.lower), np.asarray(self.pset.upper)
-        if np.any(self.p_init < lo) or np.any(self.p_init > hi):
-            raise ValueError(f"p_init {self.p_init} outside the bounds [{lo}, {hi}] of {self.pset.names}")
+        if np.any(~(self.p_init >= lo)) or np.any(~(self.p_init <= hi)):
+            raise ValueError(f"alpha0 (initial {', '.join(self.pset.names)}) must lie within "
+                             f"[{lo.tolist()}, {hi.tolist()}] (got {self.p_init.tolist()})")
         self.fixed_params = bool(fixed_params)
         if process_noise is None:
             self.process_noise, self._w_idx = None, np.zeros(0, dtype=int)

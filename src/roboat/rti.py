@@ -321,6 +321,10 @@ class RtiSolver:
         for key in ("g", "rN", "g_all", "gs"):
             if key in q:
                 q[key] = q[key].ravel()
+        nx, N = self.ocp.nx, self.ocp.N
+        q["Gd3"] = q["Gd"].reshape(N + 1, nx, -1)
+        if "Gx" in q:
+            q["Gx3"] = q["Gx"].reshape(N + 1, nx, nx)
         return q
 
     def _qp_native(self) -> dict[str, np.ndarray]:
@@ -332,10 +336,10 @@ class RtiSolver:
         off = nx - self._nfree
         nw = self._nw
         q = {"H": k.Hd, "g": k.gd, "JNT": k.JNTd, "rN": k.rN,
-             "Gd": k.G[:, :, off:].reshape((N + 1) * nx, nw), "g_all": k.gx.reshape(-1)}
+             "Gd3": k.G[:, :, off:], "g_all": k.gx.reshape(-1)}
         if ocp.x0_fixed:
             q["Fx"] = k.Fx
-            q["Gx"] = k.G[:, :, :nx].reshape((N + 1) * nx, nx)
+            q["Gx3"] = k.G[:, :, :nx]
         if self._ns:
             idx = list(ocp.soft_idx)
             q["Gs"] = k.G[1:, idx, off:].reshape(N * self._ns, nw)
@@ -389,9 +393,9 @@ class RtiSolver:
         if nu:
             self.u[0] += dw[nf:nf + nu]
         # newest state (what an estimator reports)
-        dxN = q["Gd"][N * nx:] @ dw + q["g_all"][N * nx:]
+        dxN = q["Gd3"][N] @ dw + q["g_all"][N * nx:]
         if dx0 is not None:
-            dxN += q["Gx"][N * nx:] @ dx0
+            dxN += q["Gx3"][N] @ dx0
         self.x[N] += dxN
         self.info.feedback_time = time.perf_counter() - t0
         return self.info
@@ -434,11 +438,10 @@ class RtiSolver:
         self._pending = None
         q, ocp = self._q, self.ocp
         nx, nu, N = ocp.nx, ocp.nu, ocp.N
-        dx = q["Gd"] @ dw + q["g_all"]
+        dx = np.matmul(q["Gd3"][:N], dw) + q["g_all"].reshape(N + 1, nx)[:N]
         if dx0 is not None:
-            dx += q["Gx"] @ dx0
-        dx = dx.reshape(N + 1, nx)
-        self.x[:N] += dx[:N]  # x[N] was updated in feedback
+            dx += np.matmul(q["Gx3"][:N], dx0)
+        self._x[:N] += dx  # x[N] was updated in feedback
         if nu:
             du = dw[self._nfree:].reshape(N, nu)
             self.u[1:] += du[1:]  # u[0] was updated in feedback

@@ -56,7 +56,9 @@ is unknown (the message lists the keys of the kind).
     freeze_alpha = false     # lbnmpc: true keeps the parameters at alpha0 (no learning)
     tau_max = 40.0           # lbnmpc: bound on |tau_i| (N, N, N m), > 0
     integrator_steps = 1     # lbnmpc: RK4 steps per sample, integer >= 1
-    # process_noise = [0.01, 0.01, 0.01, 0.01, 0.01, 0.01]  # lbnmpc: NMHE process sigma, > 0
+    # process_noise = [0.0, 0.0, 0.0, 0.02, 0.02, 0.02]  # lbnmpc: NMHE per-sample process sigma
+    #                          of (E, N, psi, u, v, r), >= 0 (this is the default; all zeros =
+    #                          the paper's exact-model NMHE)
     # sigma = [0.05, 0.05, 0.07, 0.01]    # lbnmpc: NMHE measurement sigma, > 0 (the paper's)
     # area = [-10.0, 10.0, -10.0, 10.0]   # lbnmpc: soft area [E_min, E_max, N_min, N_max]
     # speed_limits = [0.5, 0.3, 0.5]      # lbnmpc: soft limits on |u|, |v|, |r|, each > 0
@@ -251,7 +253,7 @@ class ControllerConfig:
     freeze_alpha: bool | None = _f(False, _bool)
     tau_max: float | None = _f(40.0, _num(gt=0))
     integrator_steps: int | None = _f(1, _int(1))
-    process_noise: _Vec | None = _f(None, _vec(6, "(E, N, psi, u, v, r)", 0))
+    process_noise: _Vec | None = _f(None, _vec(6, "(E, N, psi, u, v, r)", 0, strict=False))
     sigma: _Vec | None = _f(None, _vec(4, "(E, N, psi, r)", 0))
     area: _Vec | None = _f(None, _vec(4, "[E_min, E_max, N_min, N_max]"))
     speed_limits: _Vec | None = _f(None, _vec(3, "[u, v, r]", 0))
@@ -463,7 +465,8 @@ def load_scenario(scenario: str | Path | Mapping[str, Any] | Scenario) -> Scenar
         return _from_dict(scenario, "scenario")
     path = Path(scenario)
     if not path.is_file():
-        what = "is a directory, not a file" if path.is_dir() else "does not exist"
+        what = ("is a directory, not a file" if path.is_dir()
+                else "is not a regular file" if path.exists() else "does not exist")
         raise ScenarioError(f"scenario file {str(path)!r} {what}")
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))

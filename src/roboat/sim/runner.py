@@ -95,6 +95,9 @@ def run_closed_loop(
     alpha_rows: list[np.ndarray | None] = []
     timing: dict[str, np.ndarray] = {"step": np.full(K, np.nan)}
     meta = dict(meta or {})
+    meta.setdefault("controller", type(controller).__name__)
+    if getattr(controller, "param_names", None):
+        meta.setdefault("alpha_names", list(controller.param_names))
     meta.setdefault("n_hulls", plant.platform.n_hulls)
     meta.setdefault("cells", [list(c) for c in plant.platform.cells])
     meta["dt"] = dt
@@ -185,7 +188,7 @@ def run_closed_loop(
     xs = buf["x"][sl]
     cross = reference.cross_track(xs[:, 0], xs[:, 1]) if k_done else np.zeros(0)
     counters = dict(state["counters"])
-    for key in ("solver_failures", "dropped_measurements"):
+    for key in ("solver_failures", "dropped_measurements", "rejected_measurements"):
         val = getattr(controller, key, None)
         if isinstance(val, (int, np.integer)):
             counters[key] = int(val)
