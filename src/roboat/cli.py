@@ -99,6 +99,18 @@ def build_parser() -> argparse.ArgumentParser:
     paper.add_argument("--quick", action="store_true",
                        help="short runs for a fast smoke test (not the paper's numbers)")
     paper.add_argument("--quiet", action="store_true", help="no progress output")
+
+    bench = sub.add_parser(
+        "bench", help="time the LB-NMPC loop against IPOPT and across platform sizes",
+        description="Per-sample compute of the full LB-NMPC loop (L3, paper racetrack): NMHE, "
+                    "NMPC, allocation, feedback and preparation separately (median, p99, max); "
+                    "first-run build time of the native kernels; the same OCPs solved by IPOPT "
+                    "in the same run; step time for 1 to 64 hulls; simulation rate; peak memory.")
+    bench.add_argument("--steps", type=_int_at_least(50), default=1000, metavar="N",
+                       help="controller samples of the main timing run (default: 1000)")
+    bench.add_argument("--json", action="store_true", help="print the results as JSON")
+    bench.add_argument("--ipopt-samples", type=_int_at_least(0), default=40, metavar="K",
+                       help="steps also solved by IPOPT (default: 40; 0 skips)")
     return p
 
 
@@ -260,7 +272,17 @@ def _cmd_paper(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-_COMMANDS = {"run": _cmd_run, "shapes": _cmd_shapes, "paper": _cmd_paper}
+def _cmd_bench(args: argparse.Namespace) -> int:
+    import json
+
+    from .bench import format_bench, run_bench
+
+    result = run_bench(steps=args.steps, ipopt_samples=args.ipopt_samples, progress=not args.json)
+    sys.stdout.write((json.dumps(result, indent=2) if args.json else format_bench(result)) + "\n")
+    return EXIT_OK
+
+
+_COMMANDS = {"run": _cmd_run, "shapes": _cmd_shapes, "paper": _cmd_paper, "bench": _cmd_bench}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -65,7 +65,7 @@ class IpoptOcp:
         w = ca.vertcat(ca.vec(X), ca.vec(U), S)
         p = ca.vertcat(ca.vec(P), P0, X0, UP, *extra)
         nlp = {"x": w, "f": J, "g": ca.vertcat(*g), "p": p}
-        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": tol,
+        opts = {"expand": True, "ipopt.print_level": 0, "print_time": False, "ipopt.tol": tol,
                 "ipopt.max_iter": max_iter, "ipopt.sb": "yes"}
         self.solver = ca.nlpsol(f"{ocp.name}_ipopt", "ipopt", nlp, opts)
         self._ng = int(ca.vertcat(*g).shape[0])

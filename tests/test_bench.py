@@ -1,0 +1,25 @@
+"""`roboat bench` runs end to end and reports every section (no timing assertions:
+speed targets are benchmarks, not tests)."""
+
+import json
+
+from roboat.bench import format_bench, run_bench
+from roboat.cli import main
+
+
+def test_bench_reports_every_section():
+    b = run_bench(steps=60, sizes=(1, 4), ipopt_samples=2, progress=False)
+    for key in ("build", "lbnmpc_L3", "ipopt", "sizes", "simulation", "peak_rss_MB", "peers"):
+        assert key in b
+    for phase in ("feedback", "prepare", "total", "mhe", "nmpc", "allocation", "step_wall"):
+        s = b["lbnmpc_L3"][phase]
+        assert 0 < s["median_ms"] <= s["p99_ms"] <= s["max_ms"]
+    assert [r["n_hulls"] for r in b["sizes"]] == [1, 4]
+    assert b["ipopt"]["speedup_total"] > 1.0  # RTI beats a converged NLP solve
+    assert "IPOPT" in format_bench(b)
+
+
+def test_bench_cli_json(capsys):
+    assert main(["bench", "--steps", "50", "--ipopt-samples", "0", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["lbnmpc_L3"]["total"]["n"] == 50
