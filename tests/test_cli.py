@@ -215,12 +215,15 @@ def test_paper_calls_run_paper(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
         (out / "summary.md").write_text("| table |")
         return {"configs": {}, "failures": []}
 
-    fake = types.SimpleNamespace(run_paper=run_paper)
+    fake = types.SimpleNamespace(run_paper=run_paper, LEARN_SET=("a", "b"))
     monkeypatch.setitem(sys.modules, "roboat.experiments", fake)
     monkeypatch.setattr(roboat, "experiments", fake, raising=False)
     out = tmp_path / "paper"
     assert main(["paper", "--reps", "2", "--out", str(out), "--seed", "3", "--quick"]) == 0
-    assert calls == [{"reps": 2, "seed": 3, "out": out, "progress": True, "quick": True}]
+    assert calls == [{"reps": 2, "seed": 3, "out": out, "progress": True, "quick": True,
+                      "controllers": None}]
+    assert main(["paper", "--out", str(out), "--learn", "all", "--quiet"]) == 0
+    assert calls[-1]["controllers"] == ("a", "b")
     printed = capsys.readouterr().out
     assert str(out) in printed and "| table |" in printed
     assert main(["paper", "--out", str(out), "--quiet"]) == 0

@@ -56,7 +56,7 @@ def polyominoes(draw, max_cells: int = 6):
 
 
 # --------------------------------------------------------------------------- numeric vs symbolic
-@pytest.mark.parametrize("learn, n_p", [("alpha", 1), ("alpha_trans_yaw", 2), ("inertia_damping", 4)])
+@pytest.mark.parametrize("learn, n_p", [("alpha", 1), ("alpha_trans_yaw", 2), ("mass_damping", 3)])
 @pytest.mark.parametrize("with_current", [False, True])
 def test_cvdm_numeric_equals_symbolic(learn: str, n_p: int, with_current: bool) -> None:
     xs, ts, ps, cs = ca.SX.sym("x", 6), ca.SX.sym("tau", 3), ca.SX.sym("p", n_p), ca.SX.sym("c", 2)

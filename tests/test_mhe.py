@@ -97,3 +97,55 @@ def test_bad_options_are_rejected_with_the_field_name():
         NMHE(learn="beta")
     with pytest.raises(ValueError, match="horizon N"):
         NMHE(N=0)
+
+
+def _simulate_model(mhe, rhs, n, psi0=0.3):
+    x = np.array([0.0, 0.0, psi0, 0.0, 0.0, 0.0])
+    mhe.initialize(np.array([x[0], x[1], x[2], x[5]]))
+    est = None
+    for k in range(n):
+        y = np.array([x[0], x[1], x[2], x[5]])
+        y[2] = np.pi - np.mod(np.pi - y[2], 2 * np.pi)
+        xh, ph = mhe.feedback(y)
+        est = np.concatenate([xh, ph])
+        tau = _rich_tau(k)
+        mhe.prepare(tau)
+        x = rk4(rhs, x, tau, 0.2, 10)
+    return est
+
+
+@pytest.mark.parametrize("a_t, a_psi", [(2.0, 3.0), (3.0, 1.5), (0.6, 4.0)])
+def test_alpha_trans_yaw_recovers_both_within_5_percent(a_t, a_psi):
+    """Data from a plant whose translation and yaw scale differently (A = diag(1/a_t,
+    1/a_t, 1/a_psi^2))."""
+    from roboat.dynamics import cvdm_rhs as f
+
+    mhe = NMHE(learn="alpha_trans_yaw")
+    est = _simulate_model(mhe, lambda a, b: f(a, b, [a_t, a_psi], learn="alpha_trans_yaw"), 150)
+    assert abs(est[6] - a_t) / a_t < 0.05
+    assert abs(est[7] - a_psi) / a_psi < 0.05
+
+
+def test_mass_damping_is_exact_for_a_platform_truth_plant():
+    """The 3-parameter set reproduces an L3 truth plant (inertia and damping of yaw scale
+    differently); the estimator recovers the truth factors."""
+    from roboat import Platform
+    from roboat.dynamics import truth_rhs
+
+    pf = Platform.from_shape("L3")
+    Binv = np.linalg.pinv(pf.B)
+    M, D, h = pf.mass_matrix, pf.damping_matrix, pf.hull
+    k_true = np.array([M[0, 0] / h.m11, M[2, 2] / h.m33, D[2, 2] / h.zeta_r])
+    mhe = NMHE(learn="mass_damping")
+    est = _simulate_model(mhe, lambda a, b: truth_rhs(a, Binv @ b, pf), 200)
+    np.testing.assert_allclose(est[6:9], k_true, rtol=0.05)
+
+
+def test_constant_current_is_recovered_within_1cm_per_s():
+    from roboat.dynamics import cvdm_rhs as f, parameter_set
+
+    current = np.array([0.07, -0.04])
+    mhe = NMHE(learn=parameter_set("alpha").with_current(arrival_var=1e-3))
+    est = _simulate_model(mhe, lambda a, b: f(a, b, 2.0, current=current), 200)
+    assert abs(est[6] - 2.0) / 2.0 < 0.02
+    assert np.hypot(*(est[7:9] - current)) < 0.01

@@ -97,7 +97,11 @@ def build_parser() -> argparse.ArgumentParser:
     paper.add_argument("--seed", type=_int_at_least(0), default=0, metavar="S",
                        help="base seed (default: 0)")
     paper.add_argument("--quick", action="store_true",
-                       help="short runs for a fast smoke test (not the paper's numbers)")
+                       help="smoke test: 1 repetition of 40 s per configuration, 3 controllers "
+                            "(not the paper's numbers)")
+    paper.add_argument("--learn", choices=("alpha", "all"), default="alpha",
+                       help="'all' compares every learned parameter set (alpha, alpha_trans_yaw, "
+                            "mass_damping) instead of the default controller comparison")
     paper.add_argument("--quiet", action="store_true", help="no progress output")
 
     bench = sub.add_parser(
@@ -257,8 +261,10 @@ def _cmd_paper(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise _UsageError(f"--out {str(out)!r} exists and is not a directory")
+    controllers = experiments.LEARN_SET if args.learn == "all" else None
     summary = experiments.run_paper(reps=args.reps, seed=args.seed, out=out,
-                                    progress=not args.quiet, quick=args.quick)
+                                    progress=not args.quiet, quick=args.quick,
+                                    controllers=controllers)
     table = out / "summary.md"
     if not args.quiet and table.is_file():
         sys.stdout.write(table.read_text() + "\n")

@@ -47,9 +47,11 @@ __all__ = [
 class ParameterSet:
     """What the online estimator learns, and how it scales the single-hull model.
 
-    The controller model is ``diag(m * s_m) nu' + C nu + diag(zeta * s_d) nu = diag(a) tau``
-    with per-axis factors ``s_m, s_d, a`` (each of length 3) computed from the learned
-    parameter vector ``p`` by :meth:`coefficients`.
+    The controller model is ``diag(m * s_m) nu_r' + C(nu_r) nu_r + diag(zeta * s_d) nu_r =
+    diag(a) tau`` with per-axis factors ``s_m, s_d, a`` (each of length 3) computed from the
+    learned parameter vector ``p`` by :meth:`coefficients`, and ``nu_r`` the velocity
+    relative to the water. With ``current=True`` the last two parameters are the water
+    current ``[E, N]`` (m/s), learned too.
 
     Attributes
     ----------
@@ -60,10 +62,12 @@ class ParameterSet:
     lower, upper : tuple of float
         Bounds of each parameter.
     default : tuple of float
-        Initial value (a single hull).
+        Initial value (a single hull in still water).
     arrival_var : tuple of float
         Arrival-cost variance of each parameter in the NMHE; its inverse is the arrival
         weight (eq. 22 lists 0.25 for alpha).
+    current : bool
+        Whether the water current is among the parameters.
     """
 
     name: str
@@ -72,11 +76,33 @@ class ParameterSet:
     upper: tuple[float, ...]
     default: tuple[float, ...]
     arrival_var: tuple[float, ...]
+    current: bool = False
 
     @property
     def n(self) -> int:
         """Number of learned parameters."""
         return len(self.names)
+
+    @property
+    def n_model(self) -> int:
+        """Number of model (non-current) parameters."""
+        return self.n - (2 if self.current else 0)
+
+    def with_current(self, arrival_var: float = 1e-4, limit: float = 1.0) -> "ParameterSet":
+        """The same set plus the water current ``[E, N]`` as two slowly varying parameters.
+
+        ``arrival_var`` (m^2/s^2 per sample) sets how fast the estimate may follow a change.
+        """
+        if self.current:
+            return self
+        return ParameterSet(self.name, self.names + ("current_E", "current_N"),
+                            self.lower + (-limit, -limit), self.upper + (limit, limit),
+                            self.default + (0.0, 0.0), self.arrival_var + (arrival_var, arrival_var),
+                            current=True)
+
+    def water_current(self, p: Any) -> Any:
+        """The current ``(E, N)`` in ``p``, or None."""
+        return (p[self.n_model], p[self.n_model + 1]) if self.current else None
 
     def coefficients(self, p: Any) -> tuple[list[Any], list[Any], list[Any]]:
         """Per-axis (inertia scale, damping scale, input gain) for parameters ``p``.
@@ -89,26 +115,41 @@ class ParameterSet:
         if self.name == "alpha_trans_yaw":
             at, ay = p[0], p[1]
             return [1.0, 1.0, 1.0], [1.0, 1.0, 1.0], [1.0 / at, 1.0 / at, 1.0 / (ay * ay)]
-        if self.name == "inertia_damping":
-            # separate inertia and damping scales per axis family: translation, yaw
-            kmt, kmy, kdt, kdy = p[0], p[1], p[2], p[3]
-            return [kmt, kmt, kmy], [kdt, kdt, kdy], [1.0, 1.0, 1.0]
+        if self.name == "mass_damping":
+            # translation: mass and damping both scale with the hull count (exact for any
+            # platform of identical hulls); yaw: inertia and damping scale separately
+            kt, kmy, kdy = p[0], p[1], p[2]
+            return [kt, kt, kmy], [kt, kt, kdy], [1.0, 1.0, 1.0]
         raise ValueError(f"unknown parameter set {self.name!r}")
+
+    def input_scale(self, p: Any) -> list[Any]:
+        """Per-axis scale of the NMPC input weight: ``R = R_base * diag(scale)^2``.
+
+        For the alpha sets this is ``A`` (eq. 26b); for ``mass_damping`` it is the inverse
+        translational mass and yaw inertia factor, which keeps the same aggressiveness.
+        """
+        if self.name == "mass_damping":
+            return [1.0 / p[0], 1.0 / p[0], 1.0 / p[1]]
+        return self.coefficients(p)[2]
 
 
 PARAMETER_SETS: dict[str, ParameterSet] = {
     "alpha": ParameterSet("alpha", ("alpha",), (0.25,), (10.0,), (1.0,), (0.25,)),
     "alpha_trans_yaw": ParameterSet(
         "alpha_trans_yaw", ("alpha_t", "alpha_psi"), (0.25, 0.25), (10.0, 10.0), (1.0, 1.0),
-        (0.25, 0.25),
+        (0.05, 0.05),
     ),
-    "inertia_damping": ParameterSet(
-        "inertia_damping", ("k_m_trans", "k_m_yaw", "k_d_trans", "k_d_yaw"),
-        (0.25, 0.25, 0.25, 0.25), (100.0, 100.0, 100.0, 100.0), (1.0, 1.0, 1.0, 1.0),
-        (1.0, 1.0, 1.0, 1.0),
+    "mass_damping": ParameterSet(
+        "mass_damping", ("k_trans", "k_yaw_inertia", "k_yaw_damping"),
+        (0.25, 0.25, 0.25), (100.0, 1.0e4, 1.0e4), (1.0, 1.0, 1.0), (0.05, 0.2, 0.2),
     ),
 }
-"""The available ``learn=`` options."""
+"""The available ``learn=`` options. ``mass_damping`` can represent every platform of
+identical hulls exactly: translation mass and damping grow with the hull count, yaw
+inertia and damping by their own factors (the parallel-axis terms differ). The arrival
+variances of the richer sets are tighter than alpha's 0.25: measured in closed loop,
+0.25 lets their extra directions drift on the low-excitation racetrack (mass_damping
+0.12 m mean error, one shape unstable), 0.05/0.2 gives 0.034 m like alpha."""
 
 
 def parameter_set(name: str | ParameterSet) -> ParameterSet:
@@ -153,6 +194,8 @@ def _cvdm_nudot(nu: list[Any], tau: Any, m: list[Any], d: list[Any], a: list[Any
 
 def _cvdm(x: Any, tau: Any, p: Any, hull: Hull, pset: ParameterSet, ops: Any,
           current: Any = None) -> list[Any]:
+    if pset.current:
+        current = pset.water_current(p)
     sm, sd, a = pset.coefficients(p)
     m = [hull.m11 * sm[0], hull.m22 * sm[1], hull.m33 * sm[2]]
     d = [hull.zeta_u * sd[0], hull.zeta_v * sd[1], hull.zeta_r * sd[2]]
@@ -199,22 +242,23 @@ def cvdm_rhs_sym(x: Any, tau: Any, p: Any, hull: Hull = ROBOAT_HULL,
 
 
 def hold_thrust(nu: np.ndarray, p: np.ndarray | float = 1.0, hull: Hull = ROBOAT_HULL,
-                learn: str | ParameterSet = "alpha") -> np.ndarray:
+                learn: str | ParameterSet = "alpha", psi: float | None = None) -> np.ndarray:
     """Thrust that holds the motion ``nu`` in steady state: ``A^-1 [C(nu) nu + D nu]``.
 
-    This is the NMPC's input reference ``tau_ref`` (DESIGN §7).
+    This is the NMPC's input reference ``tau_ref`` (DESIGN §7). With a learned current
+    (and the heading ``psi``) the damping acts on the velocity relative to the water.
     """
     pset = parameter_set(learn)
     p = np.atleast_1d(np.asarray(p, dtype=float))
-    return np.array(_hold(list(nu), p, hull, pset), dtype=float)
+    return np.array(_hold(list(nu), p, hull, pset, psi, np), dtype=float)
 
 
 def hold_thrust_sym(nu: Any, p: Any, hull: Hull = ROBOAT_HULL,
-                    learn: str | ParameterSet = "alpha") -> Any:
+                    learn: str | ParameterSet = "alpha", psi: Any = None) -> Any:
     """CasADi version of :func:`hold_thrust`."""
     pset = parameter_set(learn)
     p = _as_param(p)
-    return ca.vertcat(*_hold([nu[0], nu[1], nu[2]], p, hull, pset))
+    return ca.vertcat(*_hold([nu[0], nu[1], nu[2]], p, hull, pset, psi, ca))
 
 
 def _as_param(p: Any) -> Any:
@@ -223,7 +267,11 @@ def _as_param(p: Any) -> Any:
     return np.atleast_1d(np.asarray(p, dtype=float))
 
 
-def _hold(nu: list[Any], p: Any, hull: Hull, pset: ParameterSet) -> list[Any]:
+def _hold(nu: list[Any], p: Any, hull: Hull, pset: ParameterSet, psi: Any = None,
+          ops: Any = np) -> list[Any]:
+    if pset.current and psi is not None:
+        uc, vc = _current_body(psi, pset.water_current(p), ops)
+        nu = [nu[0] - uc, nu[1] - vc, nu[2]]
     sm, sd, a = pset.coefficients(p)
     m = [hull.m11 * sm[0], hull.m22 * sm[1], hull.m33 * sm[2]]
     d = [hull.zeta_u * sd[0], hull.zeta_v * sd[1], hull.zeta_r * sd[2]]

@@ -13,6 +13,8 @@ with the paper's sensor noise, N repetitions each, for LB-NMPC and its compariso
   NMHE without process noise.
 * ``lbnmpc_no_pn``: the default without the NMHE process noise (the paper's NMHE with
   our NMPC cost).
+* ``lbnmpc_trans_yaw`` / ``lbnmpc_mass_damping``: the richer learned parameter sets
+  (``learn="alpha_trans_yaw"``, ``"mass_damping"``); compared by ``--learn all``.
 
 Repetition r of every controller sees the same sensor-noise seed (paired comparison).
 """
@@ -51,8 +53,15 @@ CONTROLLERS: dict[str, dict[str, Any]] = {
     "lbnmpc_paper": {"kind": "lbnmpc", "weights": "paper", "input_reference": "zero",
                      "process_noise": None},
     "lbnmpc_no_pn": {"kind": "lbnmpc", "process_noise": None},
+    "lbnmpc_trans_yaw": {"kind": "lbnmpc", "learn": "alpha_trans_yaw"},
+    "lbnmpc_mass_damping": {"kind": "lbnmpc", "learn": "mass_damping"},
 }
 """Controller variants compared by :func:`run_paper`."""
+
+DEFAULT_SET = ("lbnmpc", "lbnmpc_frozen", "baseline", "baseline_sway", "lbnmpc_paper", "lbnmpc_no_pn")
+"""What ``roboat paper`` runs by default."""
+LEARN_SET = ("lbnmpc", "lbnmpc_trans_yaw", "lbnmpc_mass_damping")
+"""What ``roboat paper --learn all`` runs: one row per learned parameter set."""
 
 
 def _controller(spec: dict[str, Any], platform: Platform, reference: Racetrack) -> Any:
@@ -163,9 +172,10 @@ def run_paper(reps: int = 10, seed: int = 0, out: str | Path = "paper_out", prog
     progress : bool
         Print a progress bar with ETA on stderr.
     quick : bool
-        One repetition, and only ``lbnmpc``, ``lbnmpc_frozen`` and ``baseline``.
+        Smoke test: one repetition of 40 s, and only ``lbnmpc``, ``lbnmpc_frozen`` and
+        ``baseline`` (unless ``controllers`` is given).
     controllers : sequence of str, optional
-        Variants from :data:`CONTROLLERS` (default: all).
+        Variants from :data:`CONTROLLERS` (default: :data:`DEFAULT_SET`).
     configs : sequence of str
         Shapes to run (default: the paper's four).
     workers : int, optional
@@ -182,8 +192,9 @@ def run_paper(reps: int = 10, seed: int = 0, out: str | Path = "paper_out", prog
         raise ValueError(f"reps must be an integer >= 1 (got {reps!r})")
     if quick:
         reps = 1
+        duration = duration or 40.0
         controllers = controllers or ("lbnmpc", "lbnmpc_frozen", "baseline")
-    controllers = list(controllers or CONTROLLERS)
+    controllers = list(controllers or DEFAULT_SET)
     for c in controllers:
         if c not in CONTROLLERS:
             raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)} (got {c!r})")
@@ -221,6 +232,7 @@ def run_paper(reps: int = 10, seed: int = 0, out: str | Path = "paper_out", prog
     metrics: dict[str, Any] = {
         "command": " ".join(sys.argv) if sys.argv else "run_paper",
         "reps": int(reps), "seed": seed, "wall_time_s": wall,
+        "duration_s": duration or Racetrack().end_time,
         "machine": {"python": sys.version.split()[0], "platform": _platform.platform(),
                     "processor": _platform.processor() or _platform.machine(),
                     "cpus": os.cpu_count(), "workers": workers},
@@ -250,7 +262,8 @@ def summary_markdown(metrics: dict[str, Any]) -> str:
         "# roboat paper — simulated reproduction of Kayacan et al., Sec. IV-B",
         "",
         f"{metrics['reps']} repetitions per cell, seeds {metrics['seed']}..{metrics['seed'] + metrics['reps'] - 1} "
-        f"(paired across controllers), one lap of the paper racetrack, paper sensor noise. "
+        f"(paired across controllers), {metrics['duration_s']:.0f} s of the paper racetrack "
+        f"(one lap = {Racetrack().end_time:.0f} s), paper sensor noise. "
         f"Wall time {metrics['wall_time_s']:.0f} s on {metrics['machine']['cpus']} CPUs "
         f"({metrics['machine']['processor']}).",
         "",
@@ -285,6 +298,31 @@ def summary_markdown(metrics: dict[str, Any]) -> str:
                 f"| {_fmt(s.get('total_ms_median', s.get('step_ms_median')), '.3f')} "
                 f"| {_fmt(s.get('total_ms_p99', s.get('step_ms_p99')), '.3f')} "
                 f"| {_fmt(s.get('feedback_ms_median'), '.3f')} |")
+    lines += ["", "What one alpha can and cannot represent (from the truth plant of each shape): "
+              "surge-equivalent alpha = M_p11 / m11 (the hull count), yaw-equivalent alpha = "
+              "sqrt(M_p33 / m33) (inertia) to sqrt(D_p33 / zeta_r) (damping); a single alpha "
+              "settles in between.", "",
+              "| configuration | surge alpha | yaw alpha (inertia) | yaw alpha (damping) |",
+              "|---|---|---|---|"]
+    for cfg in metrics["configs"]:
+        try:
+            pf = Platform.from_shape(cfg)
+        except ValueError:
+            continue
+        M, D, h = pf.mass_matrix, pf.damping_matrix, pf.hull
+        lines.append(f"| {cfg} | {M[0, 0] / h.m11:.2f} | {np.sqrt(M[2, 2] / h.m33):.2f} "
+                     f"| {np.sqrt(D[2, 2] / h.zeta_r):.2f} |")
+    lines += ["", "Reading the table:", "",
+              "- `lbnmpc_paper` is the paper's cost as printed (weights (26), no input reference): "
+              "holding 0.2 m/s costs more than the position error, so the platform follows the "
+              "moving reference metres behind. This is the known problem of the literal cost "
+              "(DESIGN §7), not a failure of the solver; `lbnmpc` penalises tau - tau_ref instead.",
+              "- `lbnmpc_frozen` keeps alpha = 1: right for the single hull, metres off for the others: "
+              "the value of learning.",
+              "- `baseline` is line-of-sight guidance with PID surge and heading; `baseline_sway` adds "
+              "a PI loop through the sway thrusters and is given the hull count for its feed-forward.",
+              "- Compute times are medians over every sample of every repetition, measured while the "
+              "other runs execute in parallel processes: use `roboat bench` for timing."]
     if metrics.get("failures"):
         lines += ["", "## Failures", ""]
         for f in metrics["failures"]:

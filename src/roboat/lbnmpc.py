@@ -14,6 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .allocation import Allocator
+from .dynamics import ParameterSet
 from .mhe import NMHE, PAPER_SIGMA
 from .nmpc import NMPC, Weights
 from .platform import Platform
@@ -70,13 +71,19 @@ class LBNMPC:
         NMHE arrival variance of the learned parameters (paper: 0.25).
     mhe_horizon : int, optional
         NMHE window length if different from ``horizon``.
+    estimate_current : bool
+        Learn the water current [E, N] with the model parameters (offset-free tracking
+        in a current); the NMPC predicts with it.
+    current_arrival_var : float
+        NMHE arrival variance of the current per sample ((m/s)^2): how fast the estimate
+        follows a change.
     compiled : bool
         Native preparation kernels (generated C, compiled once and cached); False uses
         the CasADi virtual machine (same results, slower).
     """
 
     def __init__(self, platform: Platform, reference: Reference, *, dt: float = 0.2,
-                 horizon: int = 15, learn: str = "alpha",
+                 horizon: int = 15, learn: "str | ParameterSet" = "alpha",
                  alpha0: float | Sequence[float] | None = None, freeze_alpha: bool = False,
                  weights: str | Weights = "tuned", input_reference: str = "hold",
                  sigma: Sequence[float] = PAPER_SIGMA,
@@ -84,7 +91,8 @@ class LBNMPC:
                  area: Sequence[float] | None = None,
                  speed_limits: Sequence[float] | None = None, integrator_steps: int = 1,
                  alpha_arrival_var: Sequence[float] | float | None = None,
-                 compiled: bool = True, mhe_horizon: int | None = None):
+                 compiled: bool = True, mhe_horizon: int | None = None,
+                 estimate_current: bool = False, current_arrival_var: float = 1e-4):
         if not isinstance(platform, Platform):
             raise TypeError(f"platform must be a roboat Platform (got {type(platform).__name__})")
         if not hasattr(reference, "sample"):
@@ -100,7 +108,15 @@ class LBNMPC:
             if process_noise != "default":
                 raise ValueError(f"process_noise must be 'default', None or 6 sigmas (got {process_noise!r})")
             process_noise = DEFAULT_PROCESS_NOISE
+        from .dynamics import parameter_set
+
+        pset = parameter_set(learn)
+        if estimate_current:
+            pset = pset.with_current(arrival_var=current_arrival_var)
+        learn = pset  # type: ignore[assignment]
         p_init = None if alpha0 is None else np.atleast_1d(np.asarray(alpha0, dtype=float))
+        if p_init is not None and estimate_current and p_init.size == pset.n_model:
+            p_init = np.concatenate([p_init, [0.0, 0.0]])
         self.mhe = NMHE(platform.hull, N=horizon if mhe_horizon is None else mhe_horizon, Ts=dt, learn=learn, sigma=sigma,
                         process_noise=process_noise, p_init=p_init, fixed_params=freeze_alpha,
                         integrator_steps=integrator_steps,

@@ -147,9 +147,8 @@ class NMPC:
         xr, q, rw, mode = p[:6], p[6:12], p[12:15], p[15]
         xn = rk4(lambda xx, uu: cvdm_rhs_sym(xx, uu, par, hull, pset), x, u, self.Ts, steps)
         F = ca.Function("mpc_F", [z, u, p], [ca.vertcat(xn, par)])
-        _, _, a = pset.coefficients(par)
-        tau_ref = mode * hold_thrust_sym(xr[3:6], par, hull, pset)
-        a_vec = ca.vertcat(*a)
+        tau_ref = mode * hold_thrust_sym(xr[3:6], par, hull, pset, psi=xr[2])
+        a_vec = ca.vertcat(*pset.input_scale(par))
         res = ca.vertcat(q * (x - xr), rw * a_vec * (u - tau_ref))
         r = ca.Function("mpc_r", [z, u, p], [res])
         rN = ca.Function("mpc_rN", [z, p], [q * (x - xr)])

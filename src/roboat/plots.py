@@ -435,10 +435,13 @@ def plot_paper(results: Mapping[str, RunResult], reference: Reference, out_dir: 
                              "markeredgecolor": "tab:green", "markersize": 6})
         a.plot([], [], "^", color="tab:green", label="mean of repetitions")
         if paper_means:
-            px = [p for p, lab in zip(pos, labels)
-                  if (lab in paper_means or _config_of(lab) in paper_means)]
-            py = [paper_means.get(lab, paper_means.get(_config_of(lab)))
-                  for lab in labels if (lab in paper_means or _config_of(lab) in paper_means)]
+            # the paper's numbers belong beside the paper's controller only
+            def _is_main(lab: str) -> bool:
+                ctl = lab.split("/")[1].strip() if "/" in lab else ""
+                return ctl in ("", "lbnmpc") and (lab in paper_means or _config_of(lab) in paper_means)
+
+            px = [p for p, lab in zip(pos, labels) if _is_main(lab)]
+            py = [paper_means.get(lab, paper_means.get(_config_of(lab))) for lab in labels if _is_main(lab)]
             if px:
                 a.plot(px, py, "D", color="tab:red", ms=7, mfc="none", mew=1.8, zorder=4,
                        label="paper mean")
@@ -446,6 +449,9 @@ def plot_paper(results: Mapping[str, RunResult], reference: Reference, out_dir: 
         a.set_xticklabels(labels, rotation=30 if len(labels) > 4 else 0, ha="right"
                           if len(labels) > 4 else "center")
         a.set_ylabel("mean Euclidean error (m)")
+        finite = np.concatenate([d for d in data if d.size]) if any(d.size for d in data) else np.ones(1)
+        if finite.size and finite.min() > 0 and finite.max() / finite.min() > 20:
+            a.set_yscale("log")  # one variant metres off must not flatten the others
         a.set_title("Fig. 7: mean tracking error per repetition")
         a.grid(True, axis="y", alpha=0.3)
         a.legend(loc="best", fontsize="small")

@@ -50,7 +50,7 @@ is unknown (the message lists the keys of the kind).
     dt = 0.2                 # control period (s), > 0 and >= plant.dt
     horizon = 15             # integer >= 1 (baseline: unused)
     alpha0 = 1.0             # initial learned parameter(s): number or list (baseline: unused)
-    learn = "alpha"          # lbnmpc: alpha | alpha_trans_yaw | inertia_damping
+    learn = "alpha"          # lbnmpc: alpha | alpha_trans_yaw | mass_damping
     weights = "tuned"        # lbnmpc: tuned | paper
     input_reference = "hold" # lbnmpc: hold | zero
     freeze_alpha = false     # lbnmpc: true keeps the parameters at alpha0 (no learning)
