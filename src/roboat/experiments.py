@@ -15,6 +15,7 @@ with the paper's sensor noise, N repetitions each, for LB-NMPC and its compariso
   our NMPC cost).
 * ``lbnmpc_trans_yaw`` / ``lbnmpc_mass_damping``: the richer learned parameter sets
   (``learn="alpha_trans_yaw"``, ``"mass_damping"``); compared by ``--learn all``.
+* ``lbnmpc_window25``: alpha learned over a 5 s NMHE window (25 samples) instead of 3 s.
 
 Repetition r of every controller sees the same sensor-noise seed (paired comparison).
 """
@@ -55,12 +56,13 @@ CONTROLLERS: dict[str, dict[str, Any]] = {
     "lbnmpc_no_pn": {"kind": "lbnmpc", "process_noise": None},
     "lbnmpc_trans_yaw": {"kind": "lbnmpc", "learn": "alpha_trans_yaw"},
     "lbnmpc_mass_damping": {"kind": "lbnmpc", "learn": "mass_damping"},
+    "lbnmpc_window25": {"kind": "lbnmpc", "mhe_horizon": 25},
 }
 """Controller variants compared by :func:`run_paper`."""
 
 DEFAULT_SET = ("lbnmpc", "lbnmpc_frozen", "baseline", "baseline_sway", "lbnmpc_paper", "lbnmpc_no_pn")
 """What ``roboat paper`` runs by default."""
-LEARN_SET = ("lbnmpc", "lbnmpc_trans_yaw", "lbnmpc_mass_damping")
+LEARN_SET = ("lbnmpc", "lbnmpc_trans_yaw", "lbnmpc_mass_damping", "lbnmpc_window25")
 """What ``roboat paper --learn all`` runs: one row per learned parameter set."""
 
 
