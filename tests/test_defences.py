@@ -74,3 +74,25 @@ def test_tracking_survives_a_long_dropout_and_resyncs():
     after = res.t >= 36.0
     assert res.error[after].max() < 0.1
     assert np.all(np.isfinite(res.forces)) and np.abs(res.forces).max() <= 35.0
+
+
+def test_an_unannounced_thruster_failure_is_detected_and_allocated_around():
+    from roboat.sim import ThrusterFailure
+
+    pf = Platform.from_shape("single")
+    plant = Plant(pf, x0=np.array([*_REF.start_pose, 0, 0, 0]))
+    ctrl = LBNMPC(pf, _REF)
+    ev = [ThrusterFailure(t=30.0, hull=0, thruster="f3", known=False)]
+    res = run_closed_loop(plant, Sensors(seed=0), ctrl, _REF, 80.0, events=ev)
+    assert ctrl.detected_failures == [2]
+    assert np.all(res.forces[res.t > 32.0, 2] == 0.0)  # nothing more asked of the dead one
+    assert res.error[res.t > 40.0].max() < 0.15
+
+
+def test_weaker_reverse_thrust_is_not_mistaken_for_a_failure():
+    pf = Platform.from_shape("L3")
+    plant = Plant(pf, x0=np.array([*_REF.start_pose, 0, 0, 0]), reverse_efficiency=0.7)
+    ctrl = LBNMPC(pf, _REF)
+    res = run_closed_loop(plant, Sensors(seed=0), ctrl, _REF, 60.0)
+    assert ctrl.detected_failures == []
+    assert res.metrics()["mean_error_m"] < 0.06

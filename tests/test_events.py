@@ -9,13 +9,13 @@ measured values (seeds 0-5) with margin:
 fault at 30 s              recovery (s)     peak error (m)  limit (s)
 =========================  ===============  ==============  ==========
 thruster_failure (known)   0                0.05-0.09       5
-thruster_failure (unknown) 0-4.4            0.08-0.13       10
+thruster_failure (unknown) 0-4.2            0.07-0.12       10
 sensor_dropout 2 s         0-2.0            0.06-0.11       5
-outlier 1 m                0                0.05-0.09       10
+outlier 1 m / 0.3 m        0                0.05-0.09       10
 nan_measurement            0                0.05-0.09       5
 latch [1, 1] (-> 4 hulls)  4.4-6.2          0.16-0.22       10
 unlatch hull 2 (-> 2)      1.8-2.2          0.20-0.27       6
-current_change             0                0.07-0.10       10
+current_change 0.036 m/s   0                0.05-0.07       10
 =========================  ===============  ==============  ==========
 
 The normal L3 tracking error is 0.03 m on average, with peaks of up to 0.095 m.

@@ -15,6 +15,7 @@ import numpy as np
 
 from .allocation import Allocator
 from .dynamics import ParameterSet
+from .fdi import ThrusterMonitor
 from .mhe import NMHE, PAPER_SIGMA
 from .nmpc import NMPC, Weights
 from .platform import Platform
@@ -71,6 +72,9 @@ class LBNMPC:
         NMHE arrival variance of the learned parameters (paper: 0.25).
     mhe_horizon : int, optional
         NMHE window length if different from ``horizon``.
+    detect_failures : bool
+        Watch the applied force in the input stream for a thruster that gives nothing
+        (:mod:`roboat.fdi`) and allocate around it once found.
     estimate_current : bool
         Learn the water current [E, N] with the model parameters (offset-free tracking
         in a current); the NMPC predicts with it.
@@ -92,7 +96,8 @@ class LBNMPC:
                  speed_limits: Sequence[float] | None = None, integrator_steps: int = 1,
                  alpha_arrival_var: Sequence[float] | float | None = None,
                  compiled: bool = True, mhe_horizon: int | None = None,
-                 estimate_current: bool = False, current_arrival_var: float = 1e-4):
+                 estimate_current: bool = False, current_arrival_var: float = 1e-4,
+                 detect_failures: bool = True):
         if not isinstance(platform, Platform):
             raise TypeError(f"platform must be a roboat Platform (got {type(platform).__name__})")
         if not hasattr(reference, "sample"):
@@ -128,6 +133,10 @@ class LBNMPC:
                         speed_limits=speed_limits, integrator_steps=integrator_steps,
                         compiled=compiled)
         self.allocator = Allocator(platform.B, -platform.f_max, platform.f_max)
+        self.detect_failures = bool(detect_failures)
+        self._monitor = ThrusterMonitor(platform.B)
+        self._f_prev: np.ndarray | None = None
+        self.detected_failures: list[int] = []
         self.param_names = self.mhe.pset.names
         self._started = False
         self._t_next = 0.0
@@ -146,8 +155,30 @@ class LBNMPC:
     def set_platform(self, platform: Platform) -> None:
         """The platform changed (a hull latched or unlatched): new ``B`` and thruster
         limits for coordination. The model is not told the new alpha: the NMHE learns it."""
+        delta = platform.cm - self.platform.cm  # the CM moves in the body frame
         self.platform = platform
         self.allocator = Allocator(platform.B, -platform.f_max, platform.f_max)
+        self._monitor = ThrusterMonitor(platform.B)
+        self._f_prev = None
+        if self._started and np.any(delta != 0.0):
+            # the estimator's window and the plan describe the old CM: move them with it
+            for s in (self.mhe.solver, self.mpc.solver):
+                s.iterate()
+                psi = s.x[:, 2]
+                s.x[:, 0] += np.cos(psi) * delta[0] - np.sin(psi) * delta[1]
+                s.x[:, 1] += np.sin(psi) * delta[0] + np.cos(psi) * delta[1]
+            m = self.mhe.solver
+            psi = m.x[:, 2]
+            m.p[:, 0] += np.cos(psi) * delta[0] - np.sin(psi) * delta[1]
+            m.p[:, 1] += np.sin(psi) * delta[0] + np.cos(psi) * delta[1]
+            m.p0[:6] = m.x[0, :6] if m.p0.size >= 6 else m.p0[:6]
+            m.prepare()
+            self.mpc.solver.prepare()
+
+    @property
+    def rejected_measurements(self) -> int:
+        """Measurements rejected as implausible by the NMHE's gates."""
+        return self.mhe.rejected_measurements
 
     def fail_thruster(self, index: int) -> None:
         """Thruster ``index`` (0-based over the platform) is known to have failed: it is
@@ -165,7 +196,20 @@ class LBNMPC:
             raise ValueError(f"measurement y must have at least 4 entries [E, N, psi, r] (got {y.shape[0]})")
         if not self._started:
             self._start(t, y)
-        x_hat, p_hat = self.mhe.feedback(y[:4])
+        tau_measured = None
+        if y.shape[0] >= 7 and self._f_prev is not None:
+            # the input stream: was the force we sent the force applied?
+            gap = self._tau_applied - y[4:7]
+            g2 = float(gap @ gap)
+            if not g2 <= 1e-12 * (1.0 + float(self._tau_applied @ self._tau_applied)):
+                tau_measured = y[4:7]
+                if self.detect_failures and math.isfinite(g2):
+                    idx = self._monitor.update(self._f_prev, tau_measured,
+                                               self.allocator.f_max > self.allocator.f_min)
+                    if idx is not None:
+                        self.fail_thruster(idx)
+                        self.detected_failures.append(idx)
+        x_hat, p_hat = self.mhe.feedback(y[:4], tau_measured=tau_measured)
         if not (np.isfinite(x_hat).all() and np.isfinite(p_hat).all()):
             x_hat, p_hat = self._recover_estimator(t, y)
         if abs(x_hat[3]) > _VMAX or abs(x_hat[4]) > _VMAX or abs(x_hat[5]) > _VMAX:
@@ -184,6 +228,7 @@ class LBNMPC:
         t2 = time.perf_counter()
         res = self.allocator.allocate(tau)
         self._tau_applied = res.tau
+        self._f_prev = res.forces
         t3 = time.perf_counter()
         timing = {
             "mhe_feedback": t1 - t0, "nmpc_feedback": t2 - t1, "allocation": t3 - t2,

@@ -131,6 +131,7 @@ class NMHE:
         self.n_samples = 0
         self.dropped_measurements = 0
         self.rejected_measurements = 0
+        self.tau_corrections = 0
         self._rejected_run = 0
         self._missing_run = 0
         self.gates = (float(outlier_gate), float(heading_gate), float(yaw_rate_gate))
@@ -196,7 +197,7 @@ class NMHE:
         self._missing_run = 0
         s.prepare()
 
-    def feedback(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def feedback(self, y: np.ndarray, tau_measured: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Fuse the newest measurement ``y = [E, N, psi (wrapped), r]``.
 
         Missing or non-finite entries get zero weight, and so do implausible ones: a
@@ -205,8 +206,15 @@ class NMHE:
         prediction (the estimator predicts through them). After ``resync_after``
         consecutive rejections the measurements are accepted again (the prediction, not
         the sensor, was wrong). Returns ``(x_hat, p_hat)``.
+
+        ``tau_measured`` is the generalised force actually applied over the last
+        interval (the input stream of eq. 10c). When it differs from the one assumed at
+        preparation (a thruster that failed unannounced, saturation in the plant), the
+        last interval is re-linearised with it before the QP.
         """
         s = self.solver
+        if tau_measured is not None and self.n_samples:
+            self._use_measured_tau(tau_measured)
         xN = s.x[-1]
         pred = (xN[0], xN[1], xN[2], xN[5])
         vals = [float(v) for v in y[:_NY]]
@@ -243,6 +251,24 @@ class NMHE:
         s.feedback(p_last=pl)
         self.n_samples += 1
         return self.x_hat, self.p_hat
+
+    def _use_measured_tau(self, tau_measured: np.ndarray) -> None:
+        s = self.solver
+        N = self.N
+        t_m = [float(v) for v in tau_measured[:3]]
+        if not all(math.isfinite(v) and abs(v) < 1e4 for v in t_m):
+            return
+        assumed = s.p[N - 1, 2 * _NY:]
+        if max(abs(t_m[i] - assumed[i]) for i in range(3)) <= 1e-6 * (1.0 + max(abs(v) for v in t_m)):
+            return
+        s.iterate()
+        s.p[N - 1, 2 * _NY:] = t_m
+        z_pred = s.dynamics(s.x[N - 1], np.zeros(s.ocp.nu), s.p[N - 1])
+        s.x[N] = z_pred
+        pl = s.p[N]
+        pl[:_NY] = z_pred[[0, 1, 2, 5]]
+        s.prepare()
+        self.tau_corrections += 1
 
     def prepare(self, tau_applied: np.ndarray) -> None:
         """Shift the window after ``tau_applied`` was sent, and linearise."""

@@ -124,7 +124,10 @@ class RunResult:
             "mean_cross_track_m": _finite_or_none(self.cross_track.mean()) if K else None,
             "max_cross_track_m": _finite_or_none(self.cross_track.max()) if K else None,
             "max_abs_force_N": _finite_or_none(np.nanmax(np.abs(self.forces))) if K else None,
-            "nonfinite_commands": int(np.sum(~np.all(np.isfinite(self.forces), axis=1))),
+            # thrusters present at a sample have a finite applied force (absent: NaN padding
+            # after the platform shrank or before it grew)
+            "nonfinite_commands": int(np.sum(np.any(~np.isfinite(self.forces)
+                                                    & np.isfinite(self.forces_applied), axis=1))),
             "saturated_steps": int(np.sum(self.saturated)),
         }
         out.update({k: int(v) for k, v in self.counters.items()})

@@ -286,7 +286,7 @@ class Scenario:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     initial: InitialConfig = field(default_factory=InitialConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
-    events: tuple[Event, ...] = _f((), _any)  # checked with the platform: _read_events
+    events: tuple[Event, ...] = _f((), _any)  # checked against the platform in _from_dict
     source: str = field(default="scenario", compare=False, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
