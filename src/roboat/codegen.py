@@ -177,6 +177,26 @@ class NativeKernel:
                          ptr(self.lb), ptr(self.ub), ptr(self.G), ptr(self.gx), ptr(self.dw),
                          ptr(self.act), ptr(self.dxN), ptr(self._fwork), ptr(self._iwork))
         self._dx0_ptr = ptr(self.dx0)
+        sh = lib.roboat_shift
+        sh.restype = ctypes.c_int
+        sh.argtypes = [vp] * 8 + [ctypes.c_int, ctypes.c_int, vp, vp, vp]
+        self._shift = sh
+        self._sh_head = (ptr(self._dims), ptr(self.X), ptr(self._U), ptr(self.P), ptr(self.G),
+                         ptr(self.gx), ptr(self.dw))
+        self._act_ptr = ptr(self.act)
+        self._work_ptr = ptr(self._work)
+        bd = lib.roboat_bounds
+        bd.restype = None
+        bd.argtypes = [vp] * 9
+        self._bounds = bd
+        self.lbx0 = np.zeros(nx)
+        self.ubx0 = np.zeros(nx)
+        self.lbu = np.zeros(max(nu, 1))
+        self.ubu = np.zeros(max(nu, 1))
+        self._bd_args = (ptr(self._dims), ptr(self.X), ptr(self._U), ptr(self.lbx0), ptr(self.ubx0),
+                         ptr(self.lbu), ptr(self.ubu), ptr(self.lb), ptr(self.ub))
+        self._xlast = np.zeros(nx)
+        self._xlast_ptr = ptr(self._xlast)
         for name, nargs in (("roboat_dyn", 6), ("roboat_term", 5)):
             f = getattr(lib, name)
             f.restype = ctypes.c_int
@@ -187,6 +207,23 @@ class NativeKernel:
         self._row_x = self.X.strides[0]
         self._row_p = self.P.strides[0]
         self._row_u = self._U.strides[0]
+
+    def apply_and_shift(self, pending: bool, fixed_x0: bool, shift: bool,
+                        x_last: np.ndarray | None = None) -> None:
+        """Apply the deferred update of the last feedback (``pending``: from :attr:`dw`,
+        :attr:`dx0`) and, with ``shift``, move the horizon one interval on (the last
+        state is ``x_last`` or the model's prediction)."""
+        if x_last is not None:
+            self._xlast[:] = x_last
+        rc = self._shift(*self._sh_head, self._dx0_ptr if fixed_x0 else None, int(pending),
+                         int(shift), self._act_ptr, self._xlast_ptr if x_last is not None else None,
+                         self._work_ptr)
+        if rc:
+            raise RuntimeError("RTI kernel: shift failed")
+
+    def bounds(self) -> None:
+        """QP bounds :attr:`lb`, :attr:`ub` from :attr:`lbx0` ... :attr:`ubu` and the iterate."""
+        self._bounds(*self._bd_args)
 
     def prepare(self) -> None:
         """Linearise and condense at the current buffers (fills H, g, JNG, rN, G, gx and

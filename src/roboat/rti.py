@@ -262,10 +262,13 @@ class RtiSolver:
         self._u_prev = k.UP[:nu] if k else np.zeros(nu)
         self._lb = k.lb if k else np.zeros(self._nw)
         self._ub = k.ub if k else np.zeros(self._nw)
-        self.lbu = np.full(nu, -_INF)
-        self.ubu = np.full(nu, _INF)
-        self.lbx0 = np.full(nx, -_INF)
-        self.ubx0 = np.full(nx, _INF)
+        self._lbu = k.lbu[:nu] if k else np.zeros(nu)
+        self._ubu = k.ubu[:nu] if k else np.zeros(nu)
+        self._lbx0 = k.lbx0 if k else np.zeros(nx)
+        self._ubx0 = k.ubx0 if k else np.zeros(nx)
+        self._lbu[:], self._ubu[:] = -_INF, _INF
+        self._lbx0[:], self._ubx0[:] = -_INF, _INF
+        self._native_pending = False
         self.lbx = np.full(self._ns, -_INF)
         self.ubx = np.full(self._ns, _INF)
         self.info = QpInfo()
@@ -295,6 +298,10 @@ class RtiSolver:
     p = _setter("_p", "Stage parameters (N+1, n_p).")
     p0 = _setter("_p0", "Initial-residual parameters (n_p0,).")
     u_prev = _setter("_u_prev", "Input applied before u_0 (nu,), for the input-rate penalty.")
+    lbu = _setter("_lbu", "Lower control bound (nu,).")
+    ubu = _setter("_ubu", "Upper control bound (nu,).")
+    lbx0 = _setter("_lbx0", "Lower bound of a free x_0 (nx,).")
+    ubx0 = _setter("_ubx0", "Upper bound of a free x_0 (nx,).")
     del _setter
 
     # ------------------------------------------------------------------ phases
@@ -302,7 +309,13 @@ class RtiSolver:
         """Linearise at the current iterate and condense (before the data arrives)."""
         t0 = time.perf_counter()
         self._apply_pending()
-        self._q = self._qp_native() if self._kernel is not None else self._qp_vm()
+        if self._kernel is not None:
+            self._q = self._qp_native()
+            self._kernel.bounds()
+            self._prepared = True
+            self.info.prepare_time = time.perf_counter() - t0
+            return
+        self._q = self._qp_vm()
         nf, nu = self._nfree, self.ocp.nu
         lb, ub = self._lb, self._ub
         if nf:
@@ -419,19 +432,23 @@ class RtiSolver:
         self.info.ok = ok
         if not ok:
             self.n_failures += 1
-            self._pending = None
+            self._native_pending = False
             k.act[:] = 0
         else:
-            dw = k.dw.copy()
-            self._pending = (dw, k.dx0.copy() if ocp.x0_fixed else None)
+            self._native_pending = True  # the rest of the update waits for the next shift
             if nu:
-                self._u[0] += dw[nf:nf + nu]
+                self._u[0] += k.dw[nf:nf + nu]
             self._x[N] += k.dxN
         self.info.feedback_time = time.perf_counter() - t0
         return self.info
 
     def _apply_pending(self) -> None:
         """Finish the iterate update of the last feedback (deferred off the latency path)."""
+        if self._native_pending:
+            assert self._kernel is not None
+            self._kernel.apply_and_shift(True, self.ocp.x0_fixed, False)
+            self._native_pending = False
+            return
         if self._pending is None:
             return
         dw, dx0 = self._pending
@@ -493,11 +510,16 @@ class RtiSolver:
         The new last state is ``F(x_N, u_last, p_N)`` (u_last defaults to the last control).
         Stage parameters are shifted too; set the new last stage's parameters afterwards.
         """
-        self._apply_pending()
         N, nu = self.ocp.N, self.ocp.nu
-        if self._kernel is not None and nu:
-            a = self._kernel.act[self._nfree:]
-            a[:-nu] = a[nu:].copy()
+        if self._kernel is not None:
+            self._kernel.apply_and_shift(self._native_pending, self.ocp.x0_fixed, True,
+                                         None if x_last is None else np.asarray(x_last, float))
+            self._native_pending = False
+            if nu and u_last is not None:
+                self._u[-1] = u_last
+            self._prepared = False
+            return
+        self._apply_pending()
         self.x[:-1] = self.x[1:]
         if nu:
             self.u[:-1] = self.u[1:]

@@ -483,3 +483,55 @@ int roboat_term(const rb_int* d, const double* x, const double* p, double* r, do
   double* res[2] = {r, work};
   return rb_term(arg, res, rb_iw(cw), cw, 0);
 }
+
+/* Finish the deferred iterate update of the last feedback and shift the horizon by one
+ * interval (the RTI warm start), all on the kernel's buffers:
+ *   x_k += G_k[:, off:] dw + gx_k (+ G_k[:, :nx] dx0),  k < N   (x_N was updated at feedback)
+ *   u_k += du_k, k >= 1                                          (u_0 likewise)
+ *   then x, u, p, act move up one row; the last x is xlast (if given) else F(x_{N-1}, u_{N-1}, p_{N-1}).
+ * has_pending: 0 = no update to apply. */
+int roboat_shift(const rb_int* d, double* X, double* U, double* P, const double* G,
+                 const double* gx, const double* dw, const double* dx0, int has_pending,
+                 int do_shift, int* act, const double* xlast, double* work) {
+  const rb_int nx = d[0], nu = d[1], N = d[2], np = d[3], nfree = d[8];
+  const rb_int ncol = nx + N * nu, off = nx - nfree, nw = ncol - off;
+  rb_int k, i, j;
+  if (has_pending) {
+    for (k = 0; k < N; ++k)
+      for (i = 0; i < nx; ++i) {
+        const double* grow = G + (k * nx + i) * ncol;
+        double t = gx[k * nx + i];
+        for (j = 0; j < nw; ++j) t += grow[off + j] * dw[j];
+        if (dx0) for (j = 0; j < nx; ++j) t += grow[j] * dx0[j];
+        X[k * nx + i] += t;
+      }
+    for (k = 1; k < N; ++k)
+      for (i = 0; i < nu; ++i) U[k * nu + i] += dw[nfree + k * nu + i];
+  }
+  if (!do_shift) return 0;
+  memmove(X, X + nx, sizeof(double) * N * nx);
+  if (nu) memmove(U, U + nu, sizeof(double) * (N - 1) * nu);
+  memmove(P, P + np, sizeof(double) * N * np);
+  if (nu && act) {
+    memmove(act + nfree, act + nfree + nu, sizeof(int) * (N - 1) * nu);
+  }
+  if (xlast) {
+    for (i = 0; i < nx; ++i) X[N * nx + i] = xlast[i];
+  } else {
+    return roboat_dyn(d, X + (N - 1) * nx, U + (N - 1) * nu, P + (N - 1) * np, X + N * nx, work);
+  }
+  return 0;
+}
+
+/* QP bounds of the decision variables from the box bounds and the iterate. */
+void roboat_bounds(const rb_int* d, const double* X, const double* U, const double* lbx0,
+                   const double* ubx0, const double* lbu, const double* ubu, double* lb, double* ub) {
+  const rb_int nx = d[0], nu = d[1], N = d[2], nfree = d[8];
+  rb_int k, i;
+  for (i = 0; i < nfree; ++i) { lb[i] = lbx0[i] - X[i]; ub[i] = ubx0[i] - X[i]; }
+  for (k = 0; k < N; ++k)
+    for (i = 0; i < nu; ++i) {
+      lb[nfree + k * nu + i] = lbu[i] - U[k * nu + i];
+      ub[nfree + k * nu + i] = ubu[i] - U[k * nu + i];
+    }
+}
