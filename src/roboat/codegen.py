@@ -197,6 +197,19 @@ class NativeKernel:
                          ptr(self.lbu), ptr(self.ubu), ptr(self.lb), ptr(self.ub))
         self._xlast = np.zeros(nx)
         self._xlast_ptr = ptr(self._xlast)
+        pf = lib.roboat_prepare_full
+        pf.restype = ctypes.c_int
+        pf.argtypes = [vp] * 24
+        self._pf = pf
+        self._pf_args = self._prep_args + (ptr(self.Hd), ptr(self.gd), ptr(self.Fx), ptr(self.JNTd),
+                                           ptr(self.lbx0), ptr(self.ubx0), ptr(self.lbu),
+                                           ptr(self.ubu), ptr(self.lb), ptr(self.ub))
+        ms = lib.roboat_mhe_shift
+        ms.restype = ctypes.c_int
+        ms.argtypes = [vp] * 8 + [ctypes.c_int, vp, ctypes.c_longlong, vp, vp, vp]
+        self._mhe_shift = ms
+        self._ms_head = (ptr(self._dims), ptr(self.X), ptr(self._U), ptr(self.P), ptr(self.P0),
+                         ptr(self.G), ptr(self.gx), ptr(self.dw))
         for name, nargs in (("roboat_dyn", 6), ("roboat_term", 5)):
             f = getattr(lib, name)
             f.restype = ctypes.c_int
@@ -220,6 +233,20 @@ class NativeKernel:
                          self._work_ptr)
         if rc:
             raise RuntimeError("RTI kernel: shift failed")
+
+    def prepare_full(self) -> None:
+        """:meth:`prepare` and :meth:`bounds` in one native call."""
+        rc = self._pf(*self._pf_args)
+        if rc != 0:
+            raise RuntimeError(f"RTI kernel failed in preparation (code {rc})")
+
+    def mhe_shift(self, pending: bool, clear_from: int) -> None:
+        """Estimator shift: pending update, arrival prior ``P0[:nx] = X[1]``, prediction past
+        the window, shift, and zero the new last stage's parameters from ``clear_from``."""
+        rc = self._mhe_shift(*self._ms_head, int(pending), self._act_ptr, int(clear_from),
+                             self._zero_u_ptr, self._xlast_ptr, self._work_ptr)
+        if rc:
+            raise RuntimeError("RTI kernel: estimator shift failed")
 
     def bounds(self) -> None:
         """QP bounds :attr:`lb`, :attr:`ub` from :attr:`lbx0` ... :attr:`ubu` and the iterate."""

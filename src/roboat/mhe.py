@@ -243,7 +243,7 @@ class NMHE:
         if not (ok[0] and ok[1] and ok[2]):
             self.dropped_measurements += 1
         self._missing_run = 0 if (ok[0] and ok[1]) else self._missing_run + 1
-        pl = s.p[-1].copy()
+        pl = s.p[-1]  # the newest stage's data, written in place
         wm = self.w_meas
         for i in range(_NY):
             pl[i] = vals[i] if ok[i] else pred[i]
@@ -273,15 +273,9 @@ class NMHE:
     def prepare(self, tau_applied: np.ndarray) -> None:
         """Shift the window after ``tau_applied`` was sent, and linearise."""
         s = self.solver
-        s.iterate()  # finish the deferred update of the last feedback
-        tau = np.asarray(tau_applied, dtype=float)
-        # arrival prior: the estimate of the sample that becomes the window start
-        s.p0[: self.nz] = s.x[1]
-        s.p[-1, 2 * _NY:] = tau  # the interval that starts now
-        z_next = s.dynamics_last()
-        s.shift(x_last=z_next, u_last=np.zeros(s.ocp.nu) if s.ocp.nu else None)
-        pl = s.p[-1]
-        pl[:_NY] = z_next[[0, 1, 2, 5]]
-        pl[_NY:2 * _NY] = 0.0  # no data yet for the newest sample
-        pl[2 * _NY:] = 0.0
+        # the interval that starts now is driven by the force just sent
+        s.p[-1, 2 * _NY:] = tau_applied
+        # arrival prior = estimate of the new window start; predict past the window; the
+        # newest sample has no data yet (zero weights until its measurement arrives)
+        s.shift_estimator(clear_from=_NY)
         s.prepare()

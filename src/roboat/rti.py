@@ -276,6 +276,7 @@ class RtiSolver:
         self._pending: tuple[np.ndarray, np.ndarray | None] | None = None
         self.n_failures = 0
         self._q: dict[str, np.ndarray] = {}
+        self._q_native: dict[str, np.ndarray] | None = None
         self._sense = np.zeros(self._nw, dtype=np.int32)
         self._A0 = np.zeros((0, self._nw))
 
@@ -310,8 +311,12 @@ class RtiSolver:
         t0 = time.perf_counter()
         self._apply_pending()
         if self._kernel is not None:
-            self._q = self._qp_native()
-            self._kernel.bounds()
+            if self._q_native is None:
+                self._q_native = self._qp_views()
+            self._kernel.prepare_full()
+            self._q = self._q_native
+            if self._ns:  # fancy-indexed blocks are copies: refresh them
+                self._q.update(self._qp_views())
             self._prepared = True
             self.info.prepare_time = time.perf_counter() - t0
             return
@@ -340,12 +345,28 @@ class RtiSolver:
             q["Gx3"] = q["Gx"].reshape(N + 1, nx, nx)
         return q
 
-    def _qp_native(self) -> dict[str, np.ndarray]:
+    def shift_estimator(self, clear_from: int) -> None:
+        """Estimator warm start (native fast path of :meth:`shift` for moving-horizon
+        estimation): arrival prior ``p0[:nx] = x_1``, the window moves on one interval with
+        the last state predicted by the model (zero disturbance), and the new last stage's
+        parameters from column ``clear_from`` on are zeroed (no data yet)."""
+        if self._kernel is not None:
+            self._kernel.mhe_shift(self._native_pending, clear_from)
+            self._native_pending = False
+            self._prepared = False
+            return
+        self._apply_pending()
+        self._p0[: self.ocp.nx] = self._x[1]
+        x_last = self.dynamics_last()
+        self.shift(x_last=x_last, u_last=np.zeros(self.ocp.nu) if self.ocp.nu else None)
+        self._p[-1, clear_from:] = 0.0
+
+    def _qp_views(self) -> dict[str, np.ndarray]:
+        """Views of the kernel's output buffers (fixed addresses: built once)."""
         k = self._kernel
         assert k is not None
         ocp = self.ocp
         nx, N = ocp.nx, ocp.N
-        k.prepare()
         off = nx - self._nfree
         nw = self._nw
         q = {"H": k.Hd, "g": k.gd, "JNT": k.JNTd, "rN": k.rN,
@@ -422,7 +443,7 @@ class RtiSolver:
             if x0 is None:
                 raise ValueError(f"{ocp.name}: feedback needs x0 (the initial state)")
             np.subtract(x0, self._x[0], out=k.dx0)
-        if p_last is not None:
+        if p_last is not None and p_last is not self._p[N] and not np.shares_memory(p_last, self._p):
             self._p[N] = p_last
         rc = k.feedback(ocp.x0_fixed, p_last is not None)
         self._prepared = False

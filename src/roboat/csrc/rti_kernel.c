@@ -535,3 +535,37 @@ void roboat_bounds(const rb_int* d, const double* X, const double* U, const doub
       ub[nfree + k * nu + i] = ubu[i] - U[k * nu + i];
     }
 }
+
+/* Preparation in one call: linearise/condense, decision blocks, QP bounds. */
+int roboat_prepare_full(const rb_int* d, const double* X, const double* U, const double* P,
+                        const double* P0, const double* UP, const double* Wdu,
+                        double* H, double* g, double* JNG, double* rNout, double* G, double* gx,
+                        double* work, double* Hd, double* gd, double* Fx, double* JNTd,
+                        const double* lbx0, const double* ubx0, const double* lbu,
+                        const double* ubu, double* lb, double* ub) {
+  int rc = roboat_prepare(d, X, U, P, P0, UP, Wdu, H, g, JNG, rNout, G, gx, work);
+  if (rc) return rc;
+  roboat_decision_blocks(d, H, g, JNG, Hd, gd, Fx, JNTd);
+  roboat_bounds(d, X, U, lbx0, ubx0, lbu, ubu, lb, ub);
+  return 0;
+}
+
+/* Moving-horizon shift of an estimator: apply the pending update, keep x_1 as the arrival
+ * prior (P0[0:nx]), predict one interval past the window with zero disturbance, shift, and
+ * clear the new last stage's parameters from column c0 on (no data yet). */
+int roboat_mhe_shift(const rb_int* d, double* X, double* U, double* P, double* P0,
+                     const double* G, const double* gx, const double* dw, int has_pending,
+                     int* act, rb_int c0, double* zeros_u, double* xlast, double* work) {
+  const rb_int nx = d[0], N = d[2], np = d[3];
+  rb_int i;
+  int rc = roboat_shift(d, X, U, P, G, gx, dw, 0, has_pending, 0, act, 0, work);
+  if (rc) return rc;
+  for (i = 0; i < nx; ++i) P0[i] = X[nx + i];
+  rc = roboat_dyn(d, X + N * nx, zeros_u, P + N * np, xlast, work);
+  if (rc) return rc;
+  rc = roboat_shift(d, X, U, P, G, gx, dw, 0, 0, 1, act, xlast, work);
+  if (rc) return rc;
+  for (i = 0; i < d[1]; ++i) U[(N - 1) * d[1] + i] = 0.0;
+  for (i = c0; i < np; ++i) P[N * np + i] = 0.0;
+  return 0;
+}
