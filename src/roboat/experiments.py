@@ -123,10 +123,14 @@ def _summarise(runs: list[RunResult]) -> dict[str, Any]:
         "completed": all(m["completed"] for m in ms),
         "seeds": [r.meta.get("seed") for r in runs],
     }
+    names = runs[0].meta.get("alpha_names") or []
     if "alpha_mean_last" in ms[0]:
         out["alpha_mean_last30s"] = _stats([m.get("alpha_mean_last") for m in ms])
         out["alpha_min"] = _stats([m.get("alpha_min") for m in ms])["min"]
         out["alpha_max"] = _stats([m.get("alpha_max") for m in ms])["max"]
+    if names:  # every learned parameter (richer sets, the current)
+        out["learned_mean_last30s"] = {
+            n: _stats([m.get(f"{n}_mean_last") for m in ms])["mean"] for n in names}
     for key in ("step", "total", "feedback", "prepare", "mhe", "nmpc", "allocation"):
         vals = np.concatenate([r.timing[key] for r in runs if key in r.timing]) if key in runs[0].timing else None
         if vals is not None and vals.size:
@@ -284,7 +288,7 @@ def summary_markdown(metrics: dict[str, Any]) -> str:
     lines += ["", "Learned alpha (mean over the last 30 s, averaged over repetitions; range over the run), "
               "mean cross-track error, and compute per sample (median / p99, ms; the paper: "
               f"{PAPER_STEP_MS} ms):", "",
-              "| configuration | controller | alpha (last 30 s) | alpha range | cross-track (m) | max |f| (N) "
+              "| configuration | controller | alpha (last 30 s) | alpha range, or the learned set (last 30 s) | cross-track (m) | max |f| (N) "
               "| non-finite cmds | step ms median | step ms p99 | feedback ms median |",
               "|---|---|---|---|---|---|---|---|---|---|"]
     for cfg, row in metrics["configs"].items():
@@ -294,6 +298,10 @@ def summary_markdown(metrics: dict[str, Any]) -> str:
                 continue
             a = s.get("alpha_mean_last30s", {}) or {}
             rng = "—" if s.get("alpha_min") is None else f"[{s['alpha_min']:.2f}, {s['alpha_max']:.2f}]"
+            learned = s.get("learned_mean_last30s") or {}
+            if a.get("mean") is None and learned:
+                a = {"mean": None}
+                rng = ", ".join(f"{k} {v:.2f}" for k, v in learned.items() if v is not None)
             lines.append(
                 f"| {cfg} | {c} | {_fmt(a.get('mean'), '.2f')} | {rng} | {_fmt(s['mean_cross_track_m'])} "
                 f"| {_fmt(s['max_abs_force_N'], '.1f')} | {s['nonfinite_commands']} "
