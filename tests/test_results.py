@@ -134,7 +134,7 @@ def test_save_writes_files(tmp_path) -> None:
     assert len(rows) == 4
     for col in ("t", "E", "N", "psi", "u", "v", "r", "E_ref", "E_meas", "E_hat", "tau_u",
                 "tau_u_applied", "alpha", "f1", "f4", "f1_applied", "saturated", "error",
-                "cross_track", "time_step"):
+                "cross_track", "time_step_s"):
         assert col in header, col
     assert float(rows[0][header.index("error")]) == pytest.approx(5.0)
     assert len(set(header)) == len(header)

@@ -67,7 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Load a TOML scenario (see examples/*.toml and the roboat.scenario "
                     "docstring for every key), run it in closed loop with a progress bar on "
                     "stderr, print the metrics, and write metrics.json, meta.json, "
-                    "timeseries.csv and plots (path.png, error.png) to the output directory.")
+                    "timeseries.csv (times in seconds) and plots (path.png, error.png, and for LB-NMPC "
+                    "alpha.png, heading.png, velocity.png, tau.png) to the output directory.")
     run.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file")
     run.add_argument("--out", metavar="DIR", default=None,
                      help="output directory (default: runs/<scenario name>)")

@@ -5,7 +5,7 @@ State ``x = [E, N, psi, u, v, r]`` (eq. 10a), input ``tau = [tau_u, tau_v, tau_r
 * Controller model (eq. 2-6): ``M nu' + C(nu) nu + D nu = A tau`` with the single-hull
   ``M``, ``D``, ``C`` and a diagonal ``A`` given by a :class:`ParameterSet`
   (the paper's: ``A = diag(1/alpha, 1/alpha, 1/alpha^2)``).
-* Truth plant (DESIGN §3): ``M_p nu_r' + C_p(nu_r) nu_r + D_p nu_r = B f + tau_ext``
+* Truth plant: ``M_p nu_r' + C_p(nu_r) nu_r + D_p nu_r = B f + tau_ext``
   with ``nu_r = nu - nu_current`` the velocity relative to the water. For a constant,
   irrotational current this is exact (Fossen 2011, Property 10.1).
 
@@ -168,7 +168,7 @@ def A_matrix(alpha: float) -> np.ndarray:
 
 # --------------------------------------------------------------------------- kinematics
 def kinematics(x: Any, ops: Any = np) -> list[Any]:
-    """Eq. (1): ``[E', N', psi'] = R(psi) [u, v, r]`` (standard rotation, DESIGN §2)."""
+    """Eq. (1): ``[E', N', psi'] = R(psi) [u, v, r]`` (the standard rotation; the paper prints its transpose)."""
     c, s = ops.cos(x[2]), ops.sin(x[2])
     return [c * x[3] - s * x[4], s * x[3] + c * x[4], x[5]]
 
@@ -245,7 +245,7 @@ def hold_thrust(nu: np.ndarray, p: np.ndarray | float = 1.0, hull: Hull = ROBOAT
                 learn: str | ParameterSet = "alpha", psi: float | None = None) -> np.ndarray:
     """Thrust that holds the motion ``nu`` in steady state: ``A^-1 [C(nu) nu + D nu]``.
 
-    This is the NMPC's input reference ``tau_ref`` (DESIGN §7). With a learned current
+    This is the NMPC's input reference ``tau_ref``. With a learned current
     (and the heading ``psi``) the damping acts on the velocity relative to the water.
     """
     pset = parameter_set(learn)
@@ -315,7 +315,7 @@ def _truth(x: Any, f: Any, platform: Platform, current: Any, tau_ext: Any, ops: 
 def truth_rhs(x: np.ndarray, f: np.ndarray, platform: Platform,
               current: np.ndarray | None = None, tau_ext: np.ndarray | None = None,
               quadratic_drag: np.ndarray | None = None) -> np.ndarray:
-    """Truth plant ``x' = f_p(x, f)`` of a latched platform (DESIGN §3), numpy.
+    """Truth plant ``x' = f_p(x, f)`` of a latched platform, numpy.
 
     Parameters
     ----------

@@ -48,7 +48,11 @@ class LBNMPC:
     horizon : int
         N for both estimator and controller (15).
     learn : str
-        Learned parameter set (``"alpha"``: the paper).
+        Learned parameter set: ``"alpha"`` (the paper: A = diag(1/a, 1/a, 1/a^2)),
+        ``"alpha_trans_yaw"`` (one alpha for translation, one for yaw) or
+        ``"mass_damping"`` (hull-count factor plus separate yaw inertia and damping factors).
+        ``Command.alpha`` holds the learned values in the order of :attr:`param_names`
+        (with ``estimate_current`` the last two are the current's E and N components).
     alpha0 : float or sequence
         Initial parameter values (a single hull: 1).
     freeze_alpha : bool
@@ -199,8 +203,9 @@ class LBNMPC:
         tau_measured = None
         if y.shape[0] >= 7 and self._f_prev is not None:
             # the input stream: was the force we sent the force applied?
-            gap = self._tau_applied - y[4:7]
-            g2 = float(gap @ gap)
+            with np.errstate(over="ignore", invalid="ignore"):
+                gap = self._tau_applied - y[4:7]
+                g2 = float(gap @ gap)
             if not g2 <= 1e-12 * (1.0 + float(self._tau_applied @ self._tau_applied)):
                 tau_measured = y[4:7]
                 if self.detect_failures and math.isfinite(g2):

@@ -109,9 +109,14 @@ def _tex(name: str) -> str:
     return rf"$\hat\{name}$" if name in greek else name
 
 
-def _platform_outline(result: RunResult) -> np.ndarray | None:
-    """Body-frame hull corners (n, 4, 2) of the run's platform, or None if unknown."""
+def _platform_outline(result: RunResult, t: float | None = None) -> np.ndarray | None:
+    """Body-frame hull corners (n, 4, 2) of the run's platform at time ``t`` (latch and
+    unlatch events change it), or None if unknown."""
     cells = result.meta.get("cells")
+    if t is not None:
+        for ev in result.meta.get("events_applied") or []:
+            if ev.get("cells") and ev.get("t", np.inf) <= t:
+                cells = ev["cells"]
     if not cells:
         return None
     try:
@@ -124,15 +129,15 @@ def _draw_outlines(ax: Any, result: RunResult, n_outlines: int) -> None:
     """Hull rectangles at ``n_outlines`` evenly spaced samples of the true pose."""
     from matplotlib.collections import PolyCollection
 
-    body = _platform_outline(result)
     K = result.n_samples
-    if body is None or n_outlines <= 0 or K == 0:
+    if _platform_outline(result) is None or n_outlines <= 0 or K == 0:
         return
     idx = np.unique(np.linspace(0, K - 1, n_outlines).round().astype(int))
     polys = []
     for k in idx:
         E, N, psi = result.x[k, :3]
-        if not np.all(np.isfinite((E, N, psi))):
+        body = _platform_outline(result, float(result.t[k]))
+        if body is None or not np.all(np.isfinite((E, N, psi))):
             continue
         c, s = np.cos(psi), np.sin(psi)
         R = np.array([[c, -s], [s, c]])

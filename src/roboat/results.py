@@ -101,7 +101,15 @@ class RunResult:
         return np.hypot(self.x[:, 0] - self.x_ref[:, 0], self.x[:, 1] - self.x_ref[:, 1])
 
     def metrics(self, alpha_window: float = 30.0) -> dict[str, Any]:
-        """The DESIGN §10 figures of this run.
+        """The tracking and compute figures of this run.
+
+        Keys: ``mean_error_m``, ``rms_error_m``, ``max_error_m``, ``final_error_m``
+        (time-indexed Euclidean error), ``mean_cross_track_m``, ``max_cross_track_m``,
+        ``max_abs_force_N``, ``nonfinite_commands``, ``saturated_steps``, ``n_hulls``,
+        ``completed``, ``duration_s``, ``n_samples``, the controller's counters
+        (``solver_failures``, ``dropped_measurements``, ...), estimation errors when the
+        controller estimates, ``<param>_mean_last`` / ``_min`` / ``_max`` for each learned
+        parameter, and ``<phase>_ms_median`` / ``_ms_p99`` / ``_ms_max`` per timed phase.
 
         Parameters
         ----------
@@ -116,6 +124,9 @@ class RunResult:
             "n_samples": K,
             "duration_s": float(self.t[-1] - self.t[0]) if K else 0.0,
             "n_hulls": int(self.meta.get("n_hulls", 0)),
+            "n_hulls_final": int(len(self.meta["events_applied"][-1]["cells"]))
+            if self.meta.get("events_applied") and self.meta["events_applied"][-1].get("cells")
+            else int(self.meta.get("n_hulls", 0)),
             "controller": self.meta.get("controller"),
             "mean_error_m": _finite_or_none(e.mean()) if K else None,
             "rms_error_m": _finite_or_none(np.sqrt(np.mean(e**2))) if K else None,
@@ -178,7 +189,7 @@ class RunResult:
         cols["error"] = self.error
         cols["cross_track"] = self.cross_track
         for k, v in self.timing.items():
-            cols[f"time_{k}"] = np.asarray(v, dtype=float)
+            cols[f"time_{k}_s"] = np.asarray(v, dtype=float)  # seconds
         return cols
 
     def to_frame(self) -> Any:
@@ -240,7 +251,7 @@ class RunResult:
 
         n_f = sum(1 for n in names if n.startswith("f") and n[1:].isdigit())
         alpha_names = meta.get("alpha_names") or []
-        timing = {n[5:]: col[n] for n in names if n.startswith("time_")}
+        timing = {n[5:-2] if n.endswith("_s") else n[5:]: col[n] for n in names if n.startswith("time_")}
         return cls(
             t=col["t"], x=stack(SIGNALS["x"]), x_ref=stack(SIGNALS["x_ref"]), y=stack(SIGNALS["y"]),
             x_hat=stack(SIGNALS["x_hat"]), alpha=stack(alpha_names),

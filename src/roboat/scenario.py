@@ -56,6 +56,9 @@ is unknown (the message lists the keys of the kind).
     freeze_alpha = false     # lbnmpc: true keeps the parameters at alpha0 (no learning)
     tau_max = 40.0           # lbnmpc: bound on |tau_i| (N, N, N m), > 0
     integrator_steps = 1     # lbnmpc: RK4 steps per sample, integer >= 1
+    mhe_horizon = 15         # lbnmpc: NMHE window (samples) if not horizon, integer >= 2
+    estimate_current = false # lbnmpc: learn the water current too (offset-free in a current)
+    detect_failures = true   # lbnmpc: find thrusters that give no force from the input stream
     # process_noise = [0.0, 0.0, 0.0, 0.02, 0.02, 0.02]  # lbnmpc: NMHE per-sample process sigma
     #                          of (E, N, psi, u, v, r), >= 0 (this is the default; all zeros =
     #                          the paper's exact-model NMHE)
@@ -109,7 +112,8 @@ _Check = Callable[[Any], Any]
 _PATH_KEYS = {"racetrack": ("straight", "radius", "direction", "laps", "start"),
               "figure8": ("radius", "laps", "start"), "waypoints": ("points", "corner_radius")}
 _CTRL_KEYS = {"lbnmpc": ("learn", "weights", "input_reference", "freeze_alpha", "tau_max",
-                         "integrator_steps", "process_noise", "sigma", "area", "speed_limits"),
+                         "integrator_steps", "process_noise", "sigma", "area", "speed_limits",
+                         "mhe_horizon", "estimate_current", "detect_failures"),
               "baseline": ("lookahead", "sway")}
 
 
@@ -253,6 +257,9 @@ class ControllerConfig:
     freeze_alpha: bool | None = _f(False, _bool)
     tau_max: float | None = _f(40.0, _num(gt=0))
     integrator_steps: int | None = _f(1, _int(1))
+    mhe_horizon: int | None = _f(None, _int(2))
+    estimate_current: bool | None = _f(False, _bool)
+    detect_failures: bool | None = _f(True, _bool)
     process_noise: _Vec | None = _f(None, _vec(6, "(E, N, psi, u, v, r)", 0, strict=False))
     sigma: _Vec | None = _f(None, _vec(4, "(E, N, psi, r)", 0))
     area: _Vec | None = _f(None, _vec(4, "[E_min, E_max, N_min, N_max]"))

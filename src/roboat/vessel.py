@@ -1,7 +1,7 @@
 """One hull of the 1:4 scale Roboat: identified parameters and thruster layout.
 
 The values are those of Sec. IV-B of Kayacan et al. (single hull, alpha = 1) and the
-thruster layout of DESIGN §3: four thrusters in a "+", two pushing forward on the
+thruster layout of the Roboat: four thrusters in a "+", two pushing forward on the
 port and starboard sides, two pushing to port at bow and stern.
 """
 

@@ -1,7 +1,8 @@
 """Truth plant of a latched platform, integrated with a fixed fine step.
 
 The controller never sees this model: it has the platform's true inertia and damping
-(DESIGN §3), which one alpha cannot represent exactly.
+(the sum over hulls of each hull's inertia and damping, moved to the CM), which one
+alpha cannot represent exactly.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Sensors at the control rate with the paper's noise (Sec. IV-A, DESIGN §9)."""
+"""Sensors at the control rate with the paper's noise (Sec. IV-A)."""
 
 from __future__ import annotations
 
