@@ -299,3 +299,16 @@ def test_simulate_short_lbnmpc_learns() -> None:
 def test_simulate_named_shapes_build() -> None:
     for shape in SHAPES:
         assert load_scenario({"platform": {"shape": shape}}).build_platform().n_hulls == len(SHAPES[shape])
+
+
+def test_lbnmpc_options_reach_the_controller() -> None:
+    from roboat.scenario import load_scenario
+
+    sc = load_scenario({"controller": {"kind": "lbnmpc", "mhe_horizon": 20, "estimate_current": True,
+                                       "detect_failures": False, "learn": "alpha_trans_yaw",
+                                       "process_noise": [0, 0, 0, 0, 0, 0]}})
+    ctrl = sc.build_controller(sc.build_platform(), sc.build_reference())
+    assert ctrl.mhe.N == 20 and ctrl.mpc.N == 15
+    assert ctrl.param_names == ("alpha_t", "alpha_psi", "current_E", "current_N")
+    assert ctrl.detect_failures is False
+    assert ctrl.mhe.process_noise is None  # all zeros: the paper's exact-model NMHE
