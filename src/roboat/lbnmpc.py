@@ -76,6 +76,9 @@ class LBNMPC:
         NMHE arrival variance of the learned parameters (paper: 0.25).
     mhe_horizon : int, optional
         NMHE window length if different from ``horizon``.
+    param_filter : float
+        Time constant (s) of a first-order filter on the learned parameters before they
+        reach the NMPC (0: none, the paper). The NMHE's own estimate is not changed.
     detect_failures : bool
         Watch the applied force in the input stream for a thruster that gives nothing
         (:mod:`roboat.fdi`) and allocate around it once found.
@@ -101,7 +104,7 @@ class LBNMPC:
                  alpha_arrival_var: Sequence[float] | float | None = None,
                  compiled: bool = True, mhe_horizon: int | None = None,
                  estimate_current: bool = False, current_arrival_var: float = 1e-4,
-                 detect_failures: bool = True):
+                 detect_failures: bool = True, param_filter: float = 0.0):
         if not isinstance(platform, Platform):
             raise TypeError(f"platform must be a roboat Platform (got {type(platform).__name__})")
         if not hasattr(reference, "sample"):
@@ -138,6 +141,10 @@ class LBNMPC:
                         compiled=compiled)
         self.allocator = Allocator(platform.B, -platform.f_max, platform.f_max)
         self.detect_failures = bool(detect_failures)
+        if not (math.isfinite(param_filter) and param_filter >= 0):
+            raise ValueError(f"param_filter must be a time constant >= 0 s (got {param_filter!r})")
+        self._filt_gain = 1.0 if param_filter == 0 else 1.0 - math.exp(-self.dt / param_filter)
+        self._p_ctrl: np.ndarray | None = None
         self._monitor = ThrusterMonitor(platform.B)
         self._f_prev: np.ndarray | None = None
         self.detected_failures: list[int] = []
@@ -222,7 +229,14 @@ class LBNMPC:
             np.clip(x_hat[3:], -_VMAX, _VMAX, out=x_hat[3:])
         t1 = time.perf_counter()
         fail_before = self.mpc.solver.n_failures
-        tau = self.mpc.feedback(x_hat, p_hat)
+        if self._filt_gain < 1.0:
+            if self._p_ctrl is None:
+                self._p_ctrl = p_hat.copy()
+            else:
+                self._p_ctrl += self._filt_gain * (p_hat - self._p_ctrl)
+            tau = self.mpc.feedback(x_hat, self._p_ctrl)
+        else:
+            tau = self.mpc.feedback(x_hat, p_hat)
         if self.mpc.solver.n_failures != fail_before or self.mhe.solver.info.ok is False:
             # the QP failed: the shifted previous plan's first input is used
             self.solver_failures += 1

@@ -59,6 +59,7 @@ is unknown (the message lists the keys of the kind).
     mhe_horizon = 15         # lbnmpc: NMHE window (samples) if not horizon, integer >= 2
     estimate_current = false # lbnmpc: learn the water current too (offset-free in a current)
     detect_failures = true   # lbnmpc: find thrusters that give no force from the input stream
+    param_filter = 0.0       # lbnmpc: time constant (s) smoothing alpha-hat for the NMPC, >= 0
     # process_noise = [0.0, 0.0, 0.0, 0.02, 0.02, 0.02]  # lbnmpc: NMHE per-sample process sigma
     #                          of (E, N, psi, u, v, r), >= 0 (this is the default; all zeros =
     #                          the paper's exact-model NMHE)
@@ -113,7 +114,7 @@ _PATH_KEYS = {"racetrack": ("straight", "radius", "direction", "laps", "start"),
               "figure8": ("radius", "laps", "start"), "waypoints": ("points", "corner_radius")}
 _CTRL_KEYS = {"lbnmpc": ("learn", "weights", "input_reference", "freeze_alpha", "tau_max",
                          "integrator_steps", "process_noise", "sigma", "area", "speed_limits",
-                         "mhe_horizon", "estimate_current", "detect_failures"),
+                         "mhe_horizon", "estimate_current", "detect_failures", "param_filter"),
               "baseline": ("lookahead", "sway")}
 
 
@@ -260,6 +261,7 @@ class ControllerConfig:
     mhe_horizon: int | None = _f(None, _int(2))
     estimate_current: bool | None = _f(False, _bool)
     detect_failures: bool | None = _f(True, _bool)
+    param_filter: float | None = _f(0.0, _num(ge=0))
     process_noise: _Vec | None = _f(None, _vec(6, "(E, N, psi, u, v, r)", 0, strict=False))
     sigma: _Vec | None = _f(None, _vec(4, "(E, N, psi, r)", 0))
     area: _Vec | None = _f(None, _vec(4, "[E_min, E_max, N_min, N_max]"))
