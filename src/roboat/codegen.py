@@ -163,11 +163,6 @@ class NativeKernel:
                            ptr(self.UP), None if self._wdu is None else ptr(self._wdu),
                            ptr(self.H), ptr(self.g), ptr(self.JNG), ptr(self.rN), ptr(self.G),
                            ptr(self.gx), ptr(self._work))
-        db = lib.roboat_decision_blocks
-        db.restype = None
-        db.argtypes = [vp] * 8
-        self._db_args = (ptr(self._dims), ptr(self.H), ptr(self.g), ptr(self.JNG), ptr(self.Hd),
-                         ptr(self.gd), ptr(self.Fx), ptr(self.JNTd))
         fb = lib.roboat_feedback
         fb.restype = ctypes.c_int
         fb.argtypes = [vp, vp, vp, vp, ctypes.c_int] + [vp] * 14
@@ -247,18 +242,6 @@ class NativeKernel:
                              self._zero_u_ptr, self._xlast_ptr, self._work_ptr)
         if rc:
             raise RuntimeError("RTI kernel: estimator shift failed")
-
-    def bounds(self) -> None:
-        """QP bounds :attr:`lb`, :attr:`ub` from :attr:`lbx0` ... :attr:`ubu` and the iterate."""
-        self._bounds(*self._bd_args)
-
-    def prepare(self) -> None:
-        """Linearise and condense at the current buffers (fills H, g, JNG, rN, G, gx and
-        the decision-space blocks Hd, gd, Fx, JNTd)."""
-        rc = self._lib.roboat_prepare(*self._prep_args)
-        if rc != 0:
-            raise RuntimeError(f"RTI kernel failed in preparation (code {rc})")
-        self._lib.roboat_decision_blocks(*self._db_args)
 
     def feedback(self, fixed_x0: bool, use_term: bool) -> int:
         """Gradient update (with :attr:`dx0` when ``fixed_x0``), box-QP solve into :attr:`dw`

@@ -41,6 +41,16 @@ rb_int roboat_work_size(const rb_int* d) {
 
 int roboat_term(const rb_int* d, const double* x, const double* p, double* r, double* work);
 
+static casadi_int* rb_iw(double* cw) {
+  casadi_int a, r, iw, w, tot_w = 0;
+  rb_stage_work(&a, &r, &iw, &w); if (w > tot_w) tot_w = w;
+  rb_term_work(&a, &r, &iw, &w); if (w > tot_w) tot_w = w;
+#ifdef RB_HAS_INIT
+  rb_init_work(&a, &r, &iw, &w); if (w > tot_w) tot_w = w;
+#endif
+  return (casadi_int*)(cw + tot_w);
+}
+
 #define CM(M, i, j, ld) ((M)[(i) + (j) * (ld)]) /* column-major access */
 
 int roboat_prepare(const rb_int* d, const double* X, const double* U, const double* P,
@@ -64,17 +74,8 @@ int roboat_prepare(const rb_int* d, const double* X, const double* U, const doub
   double* R = S + nu * nx;                 /* nu x nu */
   double* tmp = R + nu * nu;               /* ncol */
   double* cw = tmp + ncol;                 /* casadi work */
-  casadi_int* ciw = 0;
+  casadi_int* ciw = rb_iw(cw);
   rb_int k, i, j, c, m;
-  {
-    casadi_int a, r, iw, w, tot_w = 0;
-    rb_stage_work(&a, &r, &iw, &w); if (w > tot_w) tot_w = w;
-    rb_term_work(&a, &r, &iw, &w); if (w > tot_w) tot_w = w;
-#ifdef RB_HAS_INIT
-    rb_init_work(&a, &r, &iw, &w); if (w > tot_w) tot_w = w;
-#endif
-    ciw = (casadi_int*)(cw + tot_w);
-  }
   /* 1. linearise each interval */
   for (k = 0; k < N; ++k) {
     double* o = st + k * per;
@@ -453,15 +454,6 @@ int roboat_feedback(const rb_int* d, const double* X, const double* P, const dou
   }
 }
 
-static casadi_int* rb_iw(double* cw) {
-  casadi_int a, r, iw, w, tot_w = 0;
-  rb_stage_work(&a, &r, &iw, &w); if (w > tot_w) tot_w = w;
-  rb_term_work(&a, &r, &iw, &w); if (w > tot_w) tot_w = w;
-#ifdef RB_HAS_INIT
-  rb_init_work(&a, &r, &iw, &w); if (w > tot_w) tot_w = w;
-#endif
-  return (casadi_int*)(cw + tot_w);
-}
 
 /* One shooting interval: xn = F(x, u, p). work: roboat_work_size doubles. */
 int roboat_dyn(const rb_int* d, const double* x, const double* u, const double* p, double* xn,
