@@ -92,7 +92,7 @@ def run_closed_loop(
         "forces": np.full((K, n_f), np.nan), "forces_applied": np.full((K, n_f), np.nan),
         "saturated": np.zeros(K, dtype=bool),
     }
-    alpha_rows: list[np.ndarray | None] = []
+    alpha_buf = np.full((K, 0), np.nan)  # preallocated: a long run's log does not grow
     timing: dict[str, np.ndarray] = {"step": np.full(K, np.nan)}
     meta = dict(meta or {})
     meta.setdefault("controller", type(controller).__name__)
@@ -163,7 +163,13 @@ def run_closed_loop(
             buf["saturated"][k] = bool(cmd.saturated)
             if cmd.x_hat is not None:
                 buf["x_hat"][k] = cmd.x_hat
-            alpha_rows.append(None if cmd.alpha is None else np.atleast_1d(np.asarray(cmd.alpha, float)))
+            if cmd.alpha is not None:
+                a = np.atleast_1d(np.asarray(cmd.alpha, float))
+                if a.shape[0] > alpha_buf.shape[1]:
+                    wider = np.full((K, a.shape[0]), np.nan)
+                    wider[:, : alpha_buf.shape[1]] = alpha_buf
+                    alpha_buf = wider
+                alpha_buf[k, : a.shape[0]] = a
             timing["step"][k] = t_step
             for key, val in cmd.timing.items():
                 if key not in timing:
@@ -179,11 +185,7 @@ def run_closed_loop(
     except Exception as exc:  # noqa: BLE001 - the run's data must survive any failure
         meta["error"] = f"{type(exc).__name__}: {exc}"
     meta["completed"] = completed
-    n_p = max((len(a) for a in alpha_rows if a is not None), default=0)
-    alpha = np.full((k_done, n_p), np.nan)
-    for i, a in enumerate(alpha_rows[:k_done]):
-        if a is not None:
-            alpha[i, : len(a)] = a
+    alpha = alpha_buf[:k_done]
     sl = slice(0, k_done)
     xs = buf["x"][sl]
     cross = reference.cross_track(xs[:, 0], xs[:, 1]) if k_done else np.zeros(0)
