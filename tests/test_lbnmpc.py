@@ -81,3 +81,23 @@ def test_run_paper_writes_everything_and_reports_failures(tmp_path, monkeypatch)
     assert (out / "figures" / "fig7_boxplot.png").stat().st_size > 0
     with pytest.raises(ValueError, match="controller must be one of"):
         run_paper(reps=1, out=out, controllers=("nope",), progress=False)
+
+
+def test_run_paper_reports_a_failing_configuration_and_writes_the_others(tmp_path, monkeypatch):
+    import roboat.experiments as E
+
+    real = E.run_one
+
+    def flaky(config, controller, seed, duration=None):
+        if config == "L3":
+            raise RuntimeError("simulated crash in L3")
+        return real(config, controller, seed, duration)
+
+    monkeypatch.setattr(E, "run_one", flaky)
+    m = E.run_paper(reps=1, out=tmp_path / "p", progress=False, controllers=("lbnmpc",),
+                    configs=("single", "L3"), workers=1, duration=4.0)
+    assert [f["config"] for f in m["failures"]] == ["L3"]
+    assert "simulated crash" in m["failures"][0]["error"]
+    assert m["configs"]["single"]["lbnmpc"]["completed"]
+    assert (tmp_path / "p" / "runs" / "single_lbnmpc_seed0" / "timeseries.csv").is_file()
+    assert "simulated crash in L3" in (tmp_path / "p" / "summary.md").read_text()
