@@ -148,8 +148,9 @@ PARAMETER_SETS: dict[str, ParameterSet] = {
 identical hulls exactly: translation mass and damping grow with the hull count, yaw
 inertia and damping by their own factors (the parallel-axis terms differ). The arrival
 variances of the richer sets are tighter than alpha's 0.25: measured in closed loop,
-0.25 lets their extra directions drift on the low-excitation racetrack (mass_damping
-0.12 m mean error, one shape unstable), 0.05/0.2 gives 0.034 m like alpha."""
+0.25 lets their extra directions drift on the racetrack (mass_damping 0.12 m mean error,
+one shape unstable), 0.05/0.2 gives 0.034 m like alpha and learns the L3 truth factors
+within 5 % over one lap."""
 
 
 def parameter_set(name: str | ParameterSet) -> ParameterSet:

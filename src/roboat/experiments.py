@@ -339,8 +339,9 @@ def summary_markdown(metrics: dict[str, Any]) -> str:
                         "alpha cannot fit the data and the state estimate is biased.",
         "lbnmpc_trans_yaw": "`lbnmpc_trans_yaw` learns separate alphas for translation and yaw.",
         "lbnmpc_mass_damping": "`lbnmpc_mass_damping` learns the hull-count factor and separate yaw "
-                               "inertia and damping factors (exact for any platform); on this "
-                               "low-excitation path its extra parameters barely move from their prior.",
+                               "inertia and damping factors (exact for any platform: compare the "
+                               "learned values with the table above); once the NMHE has process "
+                               "noise, estimation noise rather than model mismatch limits accuracy.",
         "lbnmpc_window25": "`lbnmpc_window25` learns alpha over a 5 s NMHE window (25 samples) instead "
                            "of the paper's 3 s: a smoother alpha-hat, less surge ripple, the lowest "
                            "error here, for about 0.1 ms more per sample; the default keeps the paper's "
