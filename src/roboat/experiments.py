@@ -312,8 +312,9 @@ def summary_markdown(metrics: dict[str, Any]) -> str:
               "surge-equivalent alpha = M_p11 / m11 (the hull count), yaw-equivalent alpha = "
               "sqrt(M_p33 / m33) (inertia) to sqrt(D_p33 / zeta_r) (damping); a single alpha "
               "settles in between.", "",
-              "| configuration | surge alpha | yaw alpha (inertia) | yaw alpha (damping) |",
-              "|---|---|---|---|"]
+              "| configuration | surge alpha (= k_trans) | yaw alpha (inertia) | yaw alpha (damping) "
+              "| k_yaw_inertia | k_yaw_damping |",
+              "|---|---|---|---|---|---|"]
     for cfg in metrics["configs"]:
         try:
             pf = Platform.from_shape(cfg)
@@ -321,7 +322,8 @@ def summary_markdown(metrics: dict[str, Any]) -> str:
             continue
         M, D, h = pf.mass_matrix, pf.damping_matrix, pf.hull
         lines.append(f"| {cfg} | {M[0, 0] / h.m11:.2f} | {np.sqrt(M[2, 2] / h.m33):.2f} "
-                     f"| {np.sqrt(D[2, 2] / h.zeta_r):.2f} |")
+                     f"| {np.sqrt(D[2, 2] / h.zeta_r):.2f} | {M[2, 2] / h.m33:.2f} "
+                     f"| {D[2, 2] / h.zeta_r:.2f} |")
     notes = {
         "lbnmpc_paper": "`lbnmpc_paper` is the paper's cost as printed (weights (26), no input "
                         "reference): holding 0.2 m/s costs more than the position error, so the "
