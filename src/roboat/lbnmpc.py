@@ -209,11 +209,14 @@ class LBNMPC:
             self._start(t, y)
         tau_measured = None
         if y.shape[0] >= 7 and self._f_prev is not None:
-            # the input stream: was the force we sent the force applied?
-            with np.errstate(over="ignore", invalid="ignore"):
-                gap = self._tau_applied - y[4:7]
-                g2 = float(gap @ gap)
-            if not g2 <= 1e-12 * (1.0 + float(self._tau_applied @ self._tau_applied)):
+            # the input stream: was the force we sent the force applied? (Python floats:
+            # cheaper than numpy for three numbers, and inf/nan simply fail the test)
+            ta, tm = self._tau_applied.tolist(), y[4:7].tolist()
+            g2 = 0.0
+            for a_, m_ in zip(ta, tm):
+                d_ = a_ - m_
+                g2 += d_ * d_ if abs(d_) < 1e150 else math.inf
+            if not g2 <= 1e-12 * (1.0 + ta[0] * ta[0] + ta[1] * ta[1] + ta[2] * ta[2]):
                 tau_measured = y[4:7]
                 if self.detect_failures and math.isfinite(g2):
                     idx = self._monitor.update(self._f_prev, tau_measured,
@@ -222,7 +225,7 @@ class LBNMPC:
                         self.fail_thruster(idx)
                         self.detected_failures.append(idx)
         x_hat, p_hat = self.mhe.feedback(y[:4], tau_measured=tau_measured)
-        if not (np.isfinite(x_hat).all() and np.isfinite(p_hat).all()):
+        if not all(map(math.isfinite, x_hat.tolist() + p_hat.tolist())):
             x_hat, p_hat = self._recover_estimator(t, y)
         if abs(x_hat[3]) > _VMAX or abs(x_hat[4]) > _VMAX or abs(x_hat[5]) > _VMAX:
             x_hat = x_hat.copy()  # an implausible velocity estimate never reaches the NMPC
