@@ -101,3 +101,22 @@ def test_run_paper_reports_a_failing_configuration_and_writes_the_others(tmp_pat
     assert m["configs"]["single"]["lbnmpc"]["completed"]
     assert (tmp_path / "p" / "runs" / "single_lbnmpc_seed0" / "timeseries.csv").is_file()
     assert "simulated crash in L3" in (tmp_path / "p" / "summary.md").read_text()
+
+
+def test_large_platforms_get_bounds_that_fit_them():
+    """16 hulls need more than 40 N to hold 0.2 m/s and an alpha beyond the paper's 10."""
+    from roboat.lbnmpc import _auto_tau_max
+
+    np.testing.assert_allclose(_auto_tau_max(Platform.from_shape("single")), 40.0)
+    cells = [(i, j) for i in range(4) for j in range(4)]
+    pf = Platform.from_cells(cells)
+    ref = Racetrack(radius=3.0)
+    ctrl = LBNMPC(pf, ref)
+    assert ctrl.mhe.pset.upper[0] == 32.0
+    assert np.all(ctrl.mpc.tau_max > 40.0)
+    plant = Plant(pf, x0=np.array([*ref.start_pose, 0, 0, 0]))
+    res = run_closed_loop(plant, Sensors(seed=0), ctrl, ref, 90.0)
+    m = res.metrics()
+    assert m["completed"] and m["nonfinite_commands"] == 0
+    assert res.error[res.t > 60].mean() < 0.1
+    assert 10.0 < m["alpha_mean_last"] < 32.0

@@ -44,7 +44,7 @@ def test_defaults_of_an_empty_scenario() -> None:
     assert (d.thruster_lag, d.reverse_efficiency) == (0.0, 1.0)
     c = sc.controller
     assert (c.kind, c.dt, c.horizon, c.alpha0, c.learn) == ("lbnmpc", 0.2, 15, 1.0, "alpha")
-    assert (c.weights, c.input_reference, c.freeze_alpha, c.tau_max) == ("tuned", "hold", False, 40.0)
+    assert (c.weights, c.input_reference, c.freeze_alpha, c.tau_max) == ("tuned", "hold", False, None)  # None: auto from the platform
     assert c.process_noise is None and c.area is None and c.speed_limits is None
     assert sc.initial.offset == (0.0, 0.0, 0.0) and sc.plant.dt == 0.01
     ref = sc.build_reference()

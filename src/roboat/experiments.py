@@ -69,6 +69,8 @@ LEARN_SET = ("lbnmpc", "lbnmpc_trans_yaw", "lbnmpc_mass_damping", "lbnmpc_window
 def _controller(spec: dict[str, Any], platform: Platform, reference: Racetrack) -> Any:
     opts = dict(spec)
     kind = opts.pop("kind")
+    if kind == "lbnmpc":
+        opts.setdefault("tau_max", 40.0)  # eq. (27), as in the paper's experiments
     if kind == "baseline":
         from .baseline import BaselineController
 

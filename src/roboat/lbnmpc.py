@@ -26,6 +26,27 @@ __all__ = ["LBNMPC", "DEFAULT_PROCESS_NOISE"]
 
 _VMAX = 3.0  # m/s and rad/s: beyond any surface platform of this kind
 
+
+def _auto_tau_max(platform: Platform) -> np.ndarray:
+    """The paper's |tau| <= 40 for one hull, scaled per axis by the platform's capacity."""
+    from .allocation import reachable_tau_box
+    from .platform import Platform as _P
+
+    one = _P.from_shape("single", hull=platform.hull)
+    _, hi1 = reachable_tau_box(one.B, -one.f_max, one.f_max)
+    _, hip = reachable_tau_box(platform.B, -platform.f_max, platform.f_max)
+    return 40.0 * hip / hi1
+
+
+def _scaled_bounds(pset: ParameterSet, n_hulls: int) -> ParameterSet:
+    """Widen alpha-type upper bounds for platforms beyond the paper's: max(10, 2 n)."""
+    if pset.name not in ("alpha", "alpha_trans_yaw") or n_hulls <= 5:
+        return pset
+    from dataclasses import replace
+
+    up = tuple(max(u, 2.0 * n_hulls) for u in pset.upper[: pset.n_model]) + pset.upper[pset.n_model:]
+    return replace(pset, upper=up)
+
 DEFAULT_PROCESS_NOISE = (0.0, 0.0, 0.0, 0.02, 0.02, 0.02)
 """Per-sample sigma of the NMHE's process noise on (E, N, psi, u, v, r): lets a model that
 one alpha cannot make exact (multi-hull platforms) fit the data without biasing the state
@@ -66,8 +87,11 @@ class LBNMPC:
     process_noise : sequence of 6 float, "default" or None
         NMHE process-noise sigma per sample of (E, N, psi, u, v, r). ``"default"`` is
         :data:`DEFAULT_PROCESS_NOISE`; ``None`` is the paper's exact-model NMHE.
-    tau_max : float
-        NMPC bound on |tau_i| (40).
+    tau_max : float, sequence of 3, or "auto"
+        NMPC bound on |tau_i|. ``"auto"`` (default) scales the paper's 40 N / 40 N m for one
+        hull by the platform's thrust capacity per axis (the reachable box of ``B`` over the
+        thruster limits), so a single hull gets exactly 40 and a 16-hull platform can hold
+        its speed; ``roboat paper`` passes 40 as the paper did.
     area, speed_limits : optional
         Soft state bounds of the NMPC (operating area X, speed set V).
     integrator_steps : int
@@ -98,7 +122,8 @@ class LBNMPC:
                  alpha0: float | Sequence[float] | None = None, freeze_alpha: bool = False,
                  weights: str | Weights = "tuned", input_reference: str = "hold",
                  sigma: Sequence[float] = PAPER_SIGMA,
-                 process_noise: Sequence[float] | None | str = "default", tau_max: float = 40.0,
+                 process_noise: Sequence[float] | None | str = "default",
+                 tau_max: float | Sequence[float] | str = "auto",
                  area: Sequence[float] | None = None,
                  speed_limits: Sequence[float] | None = None, integrator_steps: int = 1,
                  alpha_arrival_var: Sequence[float] | float | None = None,
@@ -122,7 +147,11 @@ class LBNMPC:
             process_noise = DEFAULT_PROCESS_NOISE
         from .dynamics import parameter_set
 
-        pset = parameter_set(learn)
+        pset = _scaled_bounds(parameter_set(learn), platform.n_hulls)
+        if isinstance(tau_max, str):
+            if tau_max != "auto":
+                raise ValueError(f"tau_max must be 'auto', a number or 3 numbers (got {tau_max!r})")
+            tau_max = _auto_tau_max(platform)
         if estimate_current:
             pset = pset.with_current(arrival_var=current_arrival_var)
         learn = pset  # type: ignore[assignment]

@@ -54,7 +54,8 @@ is unknown (the message lists the keys of the kind).
     weights = "tuned"        # lbnmpc: tuned | paper
     input_reference = "hold" # lbnmpc: hold | zero
     freeze_alpha = false     # lbnmpc: true keeps the parameters at alpha0 (no learning)
-    tau_max = 40.0           # lbnmpc: bound on |tau_i| (N, N, N m), > 0
+    # tau_max = 40.0         # lbnmpc: bound on |tau_i| (N, N, N m), > 0; omitted: 40 for one
+    #                          hull, scaled per axis by the platform's thrust capacity
     integrator_steps = 1     # lbnmpc: RK4 steps per sample, integer >= 1
     mhe_horizon = 15         # lbnmpc: NMHE window (samples) if not horizon, integer >= 2
     estimate_current = false # lbnmpc: learn the water current too (offset-free in a current)
@@ -256,7 +257,7 @@ class ControllerConfig:
     weights: str | None = _f("tuned", _choice("tuned", "paper"))
     input_reference: str | None = _f("hold", _choice("hold", "zero"))
     freeze_alpha: bool | None = _f(False, _bool)
-    tau_max: float | None = _f(40.0, _num(gt=0))
+    tau_max: float | None = _f(None, _num(gt=0))
     integrator_steps: int | None = _f(1, _int(1))
     mhe_horizon: int | None = _f(None, _int(2))
     estimate_current: bool | None = _f(False, _bool)
