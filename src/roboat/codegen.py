@@ -151,6 +151,9 @@ class NativeKernel:
         self.dw = np.zeros(nw)
         self.dxN = np.zeros(nx)
         self.act = np.zeros(nw, dtype=np.int32)
+        self._Lpre = np.zeros(nw * nw + 1)
+        self._frpre = np.zeros(nw + 1, dtype=np.int32)
+        self._nfpre = np.full(1, -1, dtype=np.int32)
         self._wdu = None if du_weight is None else np.ascontiguousarray(du_weight, dtype=float)
         self._xn = np.zeros(nx)
         self._rterm = np.zeros(nrN)
@@ -165,12 +168,13 @@ class NativeKernel:
                            ptr(self.gx), ptr(self._work))
         fb = lib.roboat_feedback
         fb.restype = ctypes.c_int
-        fb.argtypes = [vp, vp, vp, vp, ctypes.c_int] + [vp] * 14
+        fb.argtypes = [vp, vp, vp, vp, ctypes.c_int] + [vp] * 17
         self._fb = fb
         self._fb_head = (ptr(self._dims), ptr(self.X), ptr(self.P))
         self._fb_tail = (ptr(self.Hd), ptr(self.gd), ptr(self.Fx), ptr(self.JNTd), ptr(self.rN),
                          ptr(self.lb), ptr(self.ub), ptr(self.G), ptr(self.gx), ptr(self.dw),
-                         ptr(self.act), ptr(self.dxN), ptr(self._fwork), ptr(self._iwork))
+                         ptr(self.act), ptr(self.dxN), ptr(self._fwork), ptr(self._iwork),
+                         ptr(self._Lpre), ptr(self._frpre), ptr(self._nfpre))
         self._dx0_ptr = ptr(self.dx0)
         sh = lib.roboat_shift
         sh.restype = ctypes.c_int
@@ -194,11 +198,13 @@ class NativeKernel:
         self._xlast_ptr = ptr(self._xlast)
         pf = lib.roboat_prepare_full
         pf.restype = ctypes.c_int
-        pf.argtypes = [vp] * 24
+        pf.argtypes = [vp] * 28
         self._pf = pf
         self._pf_args = self._prep_args + (ptr(self.Hd), ptr(self.gd), ptr(self.Fx), ptr(self.JNTd),
                                            ptr(self.lbx0), ptr(self.ubx0), ptr(self.lbu),
-                                           ptr(self.ubu), ptr(self.lb), ptr(self.ub))
+                                           ptr(self.ubu), ptr(self.lb), ptr(self.ub),
+                                           ptr(self.act), ptr(self._Lpre), ptr(self._frpre),
+                                           ptr(self._nfpre))
         ms = lib.roboat_mhe_shift
         ms.restype = ctypes.c_int
         ms.argtypes = [vp] * 8 + [ctypes.c_int, vp, ctypes.c_longlong, vp, vp, vp]

@@ -340,7 +340,8 @@ static void rb_chol_solve(rb_int m, const double* L, double* b) {
  * number of iterations (>= 1), or -1 (iteration limit), -2 (H not positive definite),
  * -3 (infeasible bounds). work: n*n + 3n doubles, iwork: n ints. */
 int roboat_boxqp(rb_int n, const double* H, const double* f, const double* lb, const double* ub,
-                 double* w, int* act, double* work, int* iwork) {
+                 double* w, int* act, double* work, int* iwork, const double* Lpre,
+                 const int* frpre, int nfpre) {
   double* L = work;
   double* rhs = L + n * n;
   double* gr = rhs + n;
@@ -358,14 +359,21 @@ int roboat_boxqp(rb_int n, const double* H, const double* f, const double* lb, c
     for (i = 0; i < n; ++i) if (act[i] == 0) fr[nf++] = (int)i;
     if (nf > 0) {
       /* Newton point of the free variables with the active ones fixed */
+      /* the factor of the free block computed at preparation, if the free set is that one */
+      int reuse = (it == 1 && Lpre && nfpre == nf);
+      for (i = 0; reuse && i < nf; ++i) if (frpre[i] != fr[i]) reuse = 0;
       for (i = 0; i < nf; ++i) {
         double t = -f[fr[i]];
         for (j = 0; j < n; ++j) if (act[j] != 0) t -= H[fr[i] * n + j] * w[j];
         rhs[i] = t;
-        for (j = 0; j < nf; ++j) L[i * nf + j] = H[fr[i] * n + fr[j]];
+        if (!reuse) for (j = 0; j < nf; ++j) L[i * nf + j] = H[fr[i] * n + fr[j]];
       }
-      if (rb_chol(nf, L)) return -2;
-      rb_chol_solve(nf, L, rhs);
+      if (reuse) {
+        rb_chol_solve(nf, Lpre, rhs);
+      } else {
+        if (rb_chol(nf, L)) return -2;
+        rb_chol_solve(nf, L, rhs);
+      }
       {
         double alpha = 1.0;
         rb_int blk = -1;
@@ -415,7 +423,8 @@ int roboat_feedback(const rb_int* d, const double* X, const double* P, const dou
                     int use_term, const double* Hd, const double* gd, const double* Fx,
                     const double* JNTd, const double* rNold, const double* lb, const double* ub,
                     const double* G, const double* gx, double* dw, int* act, double* dxN,
-                    double* work, int* iwork) {
+                    double* work, int* iwork, const double* Lpre, const int* frpre,
+                    const int* nfpre) {
   const rb_int nx = d[0], nu = d[1], N = d[2], np = d[3], nrN = d[5], nfree = d[8];
   const rb_int ncol = nx + N * nu, off = nx - nfree, nw = ncol - off;
   double* gv = work;
@@ -440,7 +449,7 @@ int roboat_feedback(const rb_int* d, const double* X, const double* P, const dou
   }
   for (i = 0; i < nw; ++i) dw[i] = 0.0;
   {
-    int rc = roboat_boxqp(nw, Hd, gv, lb, ub, dw, act, qw, iwork);
+    int rc = roboat_boxqp(nw, Hd, gv, lb, ub, dw, act, qw, iwork, Lpre, frpre, nfpre ? *nfpre : -1);
     if (rc < 0) return rc;
     for (i = 0; i < nw; ++i) if (!(dw[i] == dw[i]) || dw[i] > 1e300 || dw[i] < -1e300) return -4;
     for (i = 0; i < nx; ++i) {
@@ -534,11 +543,25 @@ int roboat_prepare_full(const rb_int* d, const double* X, const double* U, const
                         double* H, double* g, double* JNG, double* rNout, double* G, double* gx,
                         double* work, double* Hd, double* gd, double* Fx, double* JNTd,
                         const double* lbx0, const double* ubx0, const double* lbu,
-                        const double* ubu, double* lb, double* ub) {
+                        const double* ubu, double* lb, double* ub, int* act, double* Lpre,
+                        int* frpre, int* nfpre) {
+  const rb_int nx = d[0], nu = d[1], N = d[2], nfree = d[8];
+  const rb_int nw = nfree + N * nu;
+  rb_int i, j;
+  int nf = 0;
   int rc = roboat_prepare(d, X, U, P, P0, UP, Wdu, H, g, JNG, rNout, G, gx, work);
   if (rc) return rc;
   roboat_decision_blocks(d, H, g, JNG, Hd, gd, Fx, JNTd);
   roboat_bounds(d, X, U, lbx0, ubx0, lbu, ubu, lb, ub);
+  /* factor the free block of the warm-start active set now, off the latency path */
+  for (i = 0; i < nw; ++i) {
+    if (lb[i] == ub[i]) act[i] = -1;
+    if (act[i] == 0) frpre[nf++] = (int)i;
+  }
+  for (i = 0; i < nf; ++i)
+    for (j = 0; j < nf; ++j) Lpre[i * nf + j] = Hd[frpre[i] * nw + frpre[j]];
+  *nfpre = rb_chol(nf, Lpre) ? -1 : nf;
+  (void)nx;
   return 0;
 }
 
