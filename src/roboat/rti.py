@@ -10,11 +10,16 @@ Problem (multiple shooting, N intervals)::
           x_0 = x0  (fixed-initial-state problems: the NMPC)
 
 Each sample: :meth:`RtiSolver.prepare` linearises around the (shifted) iterate with exact
-Jacobians (CasADi AD, one call for the whole horizon), condenses the states out and
-builds a dense QP; :meth:`RtiSolver.feedback` only inserts the newest data (the initial
-state, or the newest measurement residual), solves one QP with DAQP and updates the
-iterate. :meth:`RtiSolver.solve` iterates the same Gauss-Newton step to convergence (what
-the tests compare against IPOPT).
+Jacobians (CasADi AD), condenses the states out, builds the dense QP and factors it for the
+warm-start active set; :meth:`RtiSolver.feedback` only inserts the newest data (the initial
+state, or the newest measurement residual) and solves one QP; the first input and the
+newest state are final at once, the rest of the iterate is updated at the next
+:meth:`shift`. :meth:`RtiSolver.solve` iterates the same Gauss-Newton step to convergence
+(what the tests compare against IPOPT).
+
+Two backends give the same results: the native kernel (:mod:`roboat.codegen`, generated
+stage functions + ``csrc/rti_kernel.c`` with a box-constrained active-set QP), and, without
+a C compiler, the CasADi virtual machine with DAQP. Softened state bounds always use DAQP.
 """
 
 from __future__ import annotations
