@@ -360,7 +360,8 @@ def summary_markdown(metrics: dict[str, Any]) -> str:
         lines += ["", "## Failures", ""]
         for f in metrics["failures"]:
             lines.append(f"- {f['config']} / {f['controller']} seed {f['seed']}: {f['error']}")
-    lines += ["", "Controllers: " + "; ".join(f"`{k}` = {v}" for k, v in CONTROLLERS.items() if k in ctls), ""]
+    lines += ["", "Controllers (LB-NMPC variants all use the paper's |tau_i| <= 40): "
+              + "; ".join(f"`{k}` = {v}" for k, v in CONTROLLERS.items() if k in ctls), ""]
     return "\n".join(lines)
 
 
