@@ -149,3 +149,24 @@ def test_constant_current_is_recovered_within_1cm_per_s():
     est = _simulate_model(mhe, lambda a, b: f(a, b, 2.0, current=current), 200)
     assert abs(est[6] - 2.0) / 2.0 < 0.02
     assert np.hypot(*(est[7:9] - current)) < 0.01
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_the_newest_measurement_moves_the_estimate_at_once(compiled):
+    """Feedback fuses the measurement that just arrived (not one sample later)."""
+    outs = []
+    for shift in (0.0, 0.3):
+        mhe = NMHE(compiled=compiled)
+        x = np.array([0.0, 0.0, 0.2, 0.0, 0.0, 0.0])
+        mhe.initialize(np.array([0.0, 0.0, 0.2, 0.0]))
+        for k in range(30):
+            y = np.array([x[0], x[1], x[2], x[5]])
+            if k == 29:
+                y[0] += shift
+            xh, _ = mhe.feedback(y)
+            tau = _rich_tau(k)
+            if k < 29:
+                mhe.prepare(tau)
+                x = rk4(lambda a, b: cvdm_rhs(a, b, 1.0), x, tau, 0.2, 10)
+        outs.append(xh[0])
+    assert 0.02 < outs[1] - outs[0] < 0.3  # part of the 0.3 m jump, at once

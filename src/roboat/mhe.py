@@ -185,12 +185,14 @@ class NMHE:
         """Start the window from one measurement ``y = [E, N, psi, r]`` at rest."""
         y = np.asarray(y, dtype=float)
         s = self.solver
+        s.discard_pending()
         pp = self.p_init if p is None else np.asarray(p, float)
         z0 = np.concatenate([[y[0], y[1], y[2], 0.0, 0.0, 0.0], pp])
         s.x[:] = z0
         s.u[:] = 0.0
         s.p[:] = 0.0
         s.p[:, :_NY] = z0[[0, 1, 2, 5]]
+        s.p[-1, _NY:2 * _NY] = self.w_meas  # the newest sample is linearised as measured
         s.p0 = np.concatenate([z0, self.w_arrival])
         self.n_samples = 0
         self._rejected_run = 0
@@ -244,10 +246,17 @@ class NMHE:
             self.dropped_measurements += 1
         self._missing_run = 0 if (ok[0] and ok[1]) else self._missing_run + 1
         pl = s.p[-1]  # the newest stage's data, written in place
-        wm = self.w_meas
-        for i in range(_NY):
-            pl[i] = vals[i] if ok[i] else pred[i]
-            pl[_NY + i] = wm[i] if ok[i] else 0.0
+        # The QP was prepared with every channel of the newest sample weighted: the
+        # residual is then affine in the data and feedback is exact. A channel that did
+        # not arrive (or was rejected) needs its weight removed: re-linearise (rare path).
+        if not (ok[0] and ok[1] and ok[2] and ok[3]):
+            wm = self.w_meas
+            for i in range(_NY):
+                pl[i] = vals[i] if ok[i] else pred[i]
+                pl[_NY + i] = wm[i] if ok[i] else 0.0
+            s.prepare()
+        else:
+            pl[0], pl[1], pl[2], pl[3] = vals
         s.feedback(p_last=pl)
         self.n_samples += 1
         return self.x_hat, self.p_hat
@@ -267,15 +276,24 @@ class NMHE:
         s.x[N] = z_pred
         pl = s.p[N]
         pl[:_NY] = z_pred[[0, 1, 2, 5]]
+        pl[_NY:2 * _NY] = self.w_meas
         s.prepare()
         self.tau_corrections += 1
 
     def prepare(self, tau_applied: np.ndarray) -> None:
-        """Shift the window after ``tau_applied`` was sent, and linearise."""
+        """Shift the window after ``tau_applied`` was sent, and linearise.
+
+        The newest sample is linearised as if all its channels will arrive, with the
+        model's prediction as the placeholder measurement, so that its data enter the QP
+        at feedback time exactly.
+        """
         s = self.solver
         # the interval that starts now is driven by the force just sent
         s.p[-1, 2 * _NY:] = tau_applied
-        # arrival prior = estimate of the new window start; predict past the window; the
-        # newest sample has no data yet (zero weights until its measurement arrives)
-        s.shift_estimator(clear_from=_NY)
+        # arrival prior = estimate of the new window start; predict past the window
+        s.shift_estimator(clear_from=2 * _NY)
+        xN = s.x[-1]
+        pl = s.p[-1]
+        pl[0], pl[1], pl[2], pl[3] = xN[0], xN[1], xN[2], xN[5]
+        pl[_NY:2 * _NY] = self.w_meas
         s.prepare()

@@ -178,6 +178,7 @@ class NMPC:
     def initialize(self, x0: np.ndarray, p: np.ndarray, x_ref: np.ndarray) -> None:
         """Cold start: the reference as state guess, the holding thrust as input guess."""
         s = self.solver
+        s.discard_pending()
         self.set_reference(x_ref, psi_now=float(x0[2]))
         s.x[:, :6] = s.p[:, :6]
         s.x[0, :6] = x0
@@ -190,8 +191,12 @@ class NMPC:
     def feedback(self, x_hat: np.ndarray, p_hat: np.ndarray) -> np.ndarray:
         """Solve one QP for the current estimate; returns the first input tau_0."""
         z0 = np.concatenate([x_hat, p_hat])
-        self.solver.feedback(x0=z0)
-        return self.solver.u[0].copy()
+        s = self.solver
+        s.feedback(x0=z0)
+        u0 = s.u[0]
+        if not s.info.ok:  # the shifted previous plan: keep it inside the bounds
+            np.clip(u0, s.lbu, s.ubu, out=u0)
+        return u0.copy()
 
     def prepare(self, x_ref_next: np.ndarray, u_applied: np.ndarray) -> None:
         """Shift to the next sample, set its whole reference (N+1, 6) and linearise."""

@@ -243,7 +243,11 @@ class RtiSolver:
         estimation): arrival prior ``p0[:nx] = x_1``, the window moves on one interval with
         the last state predicted by the model (zero disturbance), and the new last stage's
         parameters from column ``clear_from`` on are zeroed (no data yet)."""
+        if not 0 <= clear_from <= self.ocp.n_p:
+            raise ValueError(f"clear_from must be in [0, {self.ocp.n_p}] (got {clear_from})")
         if self._kernel is not None:
+            if self._pending is not None:
+                self._apply_pending()
             self._kernel.mhe_shift(self._native_pending, clear_from)
             self._native_pending = False
             self._prepared = False
@@ -377,6 +381,15 @@ class RtiSolver:
             du = dw[self._nfree:].reshape(N, nu)
             self.u[1:] += du[1:]  # u[0] was updated in feedback
 
+    def discard_pending(self) -> None:
+        """Forget the not yet applied update of the last feedback (before overwriting the
+        iterate, e.g. a cold start), and the QP's warm-start active set."""
+        self._pending = None
+        self._native_pending = False
+        self._prepared = False
+        if self._kernel is not None:
+            self._kernel.act[:] = 0
+
     def iterate(self) -> tuple[np.ndarray, np.ndarray]:
         """The fully updated iterate ``(x, u)`` (applies a deferred update)."""
         self._apply_pending()
@@ -426,11 +439,18 @@ class RtiSolver:
         """
         N, nu = self.ocp.N, self.ocp.nu
         if self._kernel is not None:
+            if self._pending is not None:  # a DAQP (soft-bound) step: numpy update first
+                self._apply_pending()
+            predict = x_last is None
+            if predict and nu and u_last is not None:
+                x_last = self._x[N]  # placeholder; predicted below with the new last input
             self._kernel.apply_and_shift(self._native_pending, self.ocp.x0_fixed, True,
                                          None if x_last is None else np.asarray(x_last, float))
             self._native_pending = False
             if nu and u_last is not None:
                 self._u[-1] = u_last
+                if predict:
+                    self._x[-1] = self._kernel.dynamics_row(N - 1, N - 1, N - 1)
             self._prepared = False
             return
         self._apply_pending()
