@@ -113,7 +113,10 @@ class NativeKernel:
                  dims: tuple[int, ...], du_weight: np.ndarray | None, tag: str):
         funcs = [stage, term] + ([init] if init is not None else [])
         self.path = _build(funcs, init is not None, tag)
-        lib = ctypes.CDLL(str(self.path))
+        try:
+            lib = ctypes.CDLL(str(self.path))
+        except OSError as exc:
+            raise KernelUnavailable(f"cannot load the compiled RTI kernel {self.path}: {exc}") from exc
         self._lib = lib
         self._dims = np.asarray(dims, dtype=np.int64)
         nx, nu, N, n_p, nr, nrN, nr0, n_p0, nfree = (int(v) for v in dims)
@@ -236,7 +239,8 @@ class NativeKernel:
             raise RuntimeError("RTI kernel: shift failed")
 
     def prepare_full(self) -> None:
-        """:meth:`prepare` and :meth:`bounds` in one native call."""
+        """Linearise, condense, form the decision-space QP, its bounds and the factor of
+        its warm-start free block: one native call."""
         rc = self._pf(*self._pf_args)
         if rc != 0:
             raise RuntimeError(f"RTI kernel failed in preparation (code {rc})")

@@ -22,7 +22,7 @@ int rb_init(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_r
 int rb_init_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w);
 #endif
 
-/* dims: nx, nu, N, np, nr, nrN, nr0, np0 */
+/* dims: nx, nu, N, np, nr, nrN, nr0, np0, nfree */
 rb_int roboat_work_size(const rb_int* d) {
   rb_int nx = d[0], nu = d[1], N = d[2], nr = d[4], nrN = d[5], nr0 = d[6];
   rb_int ncol = nx + N * nu;
@@ -338,7 +338,7 @@ static void rb_chol_solve(rb_int m, const double* L, double* b) {
 /* Box-constrained convex QP: min 1/2 w'Hw + f'w, lb <= w <= ub (primal active set from a
  * feasible start, warm-started by act: -1 at lower, +1 at upper, 0 free). Returns the
  * number of iterations (>= 1), or -1 (iteration limit), -2 (H not positive definite),
- * -3 (infeasible bounds). work: n*n + 3n doubles, iwork: n ints. */
+ * -3 (infeasible bounds). work: n*n + 2n doubles, iwork: n ints. */
 int roboat_boxqp(rb_int n, const double* H, const double* f, const double* lb, const double* ub,
                  double* w, int* act, double* work, int* iwork, const double* Lpre,
                  const int* frpre, int nfpre) {
@@ -347,13 +347,19 @@ int roboat_boxqp(rb_int n, const double* H, const double* f, const double* lb, c
   double* gr = rhs + n;
   int* fr = iwork;
   rb_int i, j, it, nf, maxit = 4 * n + 20;
+  double scale = 1.0, tol;
   for (i = 0; i < n; ++i) {
     if (!(lb[i] <= ub[i])) return -3;
     if (lb[i] == ub[i]) act[i] = -1;
     if (act[i] < 0) w[i] = lb[i];
     else if (act[i] > 0) w[i] = ub[i];
     else w[i] = w[i] < lb[i] ? lb[i] : (w[i] > ub[i] ? ub[i] : w[i]);
+    if (fabs(f[i]) > scale) scale = fabs(f[i]);
+    if (fabs(H[i * n + i]) > scale) scale = fabs(H[i * n + i]);
   }
+  /* multiplier sign test relative to the problem's scale (rounding noise on a bound with
+   * a zero multiplier must not make the active set cycle) */
+  tol = 1e-10 * scale;
   for (it = 1; it <= maxit; ++it) {
     nf = 0;
     for (i = 0; i < n; ++i) if (act[i] == 0) fr[nf++] = (int)i;
@@ -408,13 +414,22 @@ int roboat_boxqp(rb_int n, const double* H, const double* f, const double* lb, c
         gr[i] = t;
         /* at lower: optimal if gradient >= 0; at upper: if gradient <= 0 */
         const double v = act[i] < 0 ? -t : t;
-        if (v > viol * (1.0 + 1e-12) + 1e-12) { viol = v; worst = i; }
+        if (v > tol && v > viol) { viol = v; worst = i; }
       }
       if (worst < 0) return (int)it;
+      if (it == maxit) break;
       act[worst] = 0;
     }
   }
-  return -1;
+  /* iteration limit: accept a point that is optimal to a looser tolerance */
+  for (i = 0; i < n; ++i) {
+    double t;
+    if (lb[i] == ub[i]) continue;
+    t = f[i];
+    for (j = 0; j < n; ++j) t += H[i * n + j] * w[j];
+    if (act[i] == 0 ? fabs(t) > 1e-6 * scale : (act[i] < 0 ? -t : t) > 1e-6 * scale) return -1;
+  }
+  return (int)maxit;
 }
 
 /* The feedback phase on the native path: gradient update, box QP, newest state.
