@@ -148,6 +148,7 @@ class LBNMPC:
         from .dynamics import parameter_set
 
         pset = _scaled_bounds(parameter_set(learn), platform.n_hulls)
+        self._tau_auto = isinstance(tau_max, str)
         if isinstance(tau_max, str):
             if tau_max != "auto":
                 raise ValueError(f"tau_max must be 'auto', a number or 3 numbers (got {tau_max!r})")
@@ -198,6 +199,14 @@ class LBNMPC:
         delta = platform.cm - self.platform.cm  # the CM moves in the body frame
         self.platform = platform
         self.allocator = Allocator(platform.B, -platform.f_max, platform.f_max)
+        if self._tau_auto:  # the thrust the NMPC may plan follows the platform's capacity
+            tm = _auto_tau_max(platform)
+            self.mpc.tau_max = tm
+            self.mpc.solver.lbu, self.mpc.solver.ubu = -tm, tm
+        if not self.mhe.fixed_params:  # and so does alpha's upper bound
+            pset = _scaled_bounds(self.mhe.pset, platform.n_hulls)
+            nm = pset.n_model
+            self.mhe.solver.ubx0[6:6 + nm] = np.maximum(self.mhe.solver.ubx0[6:6 + nm], pset.upper[:nm])
         self._monitor = ThrusterMonitor(platform.B)
         self._f_prev = None
         if self._started and np.any(delta != 0.0):
