@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from _strategies import polyominoes
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import lsq_linear
@@ -38,19 +39,6 @@ def make_B(cells: list[tuple[int, int]], length_scale: float = 1.0) -> np.ndarra
             y = c[1] - cm[1] + oy * length_scale
             cols.append([dx, dy, x * dy - y * dx])
     return np.array(cols).T
-
-
-@st.composite
-def polyominoes(draw, max_cells: int = 6) -> list[tuple[int, int]]:
-    """A random connected set of 1..max_cells grid cells."""
-    n = draw(st.integers(1, max_cells))
-    cells = [(0, 0)]
-    while len(cells) < n:
-        frontier = sorted({(i + di, j + dj) for i, j in cells
-                           for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1))}
-                          - set(cells))
-        cells.append(draw(st.sampled_from(frontier)))
-    return cells
 
 
 seeds = st.integers(0, 2**32 - 1)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
+from _strategies import polyominoes
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -40,19 +41,6 @@ SHAPE_CELLS = [
     [(0, 0), (1, 0), (1, 1), (2, 1)],
     [(0, 0), (0, 1), (0, 2), (1, 2), (2, 2)],
 ]
-
-
-@st.composite
-def polyominoes(draw, max_cells: int = 6):
-    n = draw(st.integers(1, max_cells))
-    cells = [(0, 0)]
-    while len(cells) < n:
-        base = cells[draw(st.integers(0, len(cells) - 1))]
-        di, dj = draw(st.sampled_from([(1, 0), (-1, 0), (0, 1), (0, -1)]))
-        c = (base[0] + di, base[1] + dj)
-        if c not in cells:
-            cells.append(c)
-    return cells
 
 
 # --------------------------------------------------------------------------- numeric vs symbolic

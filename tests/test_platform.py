@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _strategies import polyominoes
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -168,25 +169,8 @@ def test_coriolis_matrix_matches_eq4_for_diagonal_M() -> None:
 
 
 # --------------------------------------------------------------------------- properties
-@st.composite
-def polyominoes(draw, max_cells: int = 8):
-    """Random edge-connected cell sets of 1..max_cells cells, random offset and order."""
-    n = draw(st.integers(1, max_cells))
-    cells = [(0, 0)]
-    while len(cells) < n:
-        base = cells[draw(st.integers(0, len(cells) - 1))]
-        di, dj = draw(st.sampled_from([(1, 0), (-1, 0), (0, 1), (0, -1)]))
-        c = (base[0] + di, base[1] + dj)
-        if c not in cells:
-            cells.append(c)
-    oi, oj = draw(st.integers(-5, 5)), draw(st.integers(-5, 5))
-    cells = [(i + oi, j + oj) for i, j in cells]
-    perm = draw(st.permutations(range(len(cells))))
-    return [cells[k] for k in perm]
-
-
 @settings(max_examples=60, deadline=None)
-@given(polyominoes())
+@given(polyominoes(8, shuffle=True))
 def test_truth_matrices_spd_and_B_properties(cells) -> None:
     p = Platform.from_cells(cells)
     n = len(cells)
@@ -218,7 +202,7 @@ def test_truth_matrices_spd_and_B_properties(cells) -> None:
 
 
 @settings(max_examples=40, deadline=None)
-@given(polyominoes(), st.integers(-20, 20), st.integers(-20, 20))
+@given(polyominoes(8, shuffle=True), st.integers(-20, 20), st.integers(-20, 20))
 def test_translation_invariance(cells, di, dj) -> None:
     p = Platform.from_cells(cells)
     q = Platform.from_cells([(i + di, j + dj) for i, j in cells])
@@ -229,7 +213,7 @@ def test_translation_invariance(cells, di, dj) -> None:
 
 
 @settings(max_examples=30, deadline=None)
-@given(polyominoes())
+@given(polyominoes(8, shuffle=True))
 def test_mass_matrix_is_kinetic_energy_of_hulls(cells) -> None:
     """0.5 nu' M_p nu equals the sum of each hull's own kinetic energy.
 
