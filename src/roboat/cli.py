@@ -101,8 +101,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="smoke test: 1 repetition of 40 s per configuration, 3 controllers "
                             "(not the paper's numbers)")
     paper.add_argument("--learn", choices=("alpha", "all"), default="alpha",
-                       help="'all' compares every learned parameter set (alpha, alpha_trans_yaw, "
-                            "mass_damping) instead of the default controller comparison")
+                       help="'all' compares the learned parameter sets (alpha, alpha_trans_yaw, "
+                            "mass_damping, and alpha over a 5 s NMHE window) instead of the "
+                            "default controller comparison")
     paper.add_argument("--quiet", action="store_true", help="no progress output")
 
     bench = sub.add_parser(
