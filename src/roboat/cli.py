@@ -106,6 +106,17 @@ def build_parser() -> argparse.ArgumentParser:
                             "default controller comparison")
     paper.add_argument("--quiet", action="store_true", help="no progress output")
 
+    anim = sub.add_parser(
+        "animate", help="animate a saved run (GIF, or MP4 with ffmpeg)",
+        description="Draw every hull of the platform in its true pose (latch/unlatch events "
+                    "change it), thrust arrows scaled by force, the reference, the trail and a "
+                    "clock, from a directory written by 'roboat run --out'.")
+    anim.add_argument("run_dir", metavar="RUN_DIR", help="directory written by 'roboat run'")
+    anim.add_argument("--out", metavar="FILE", required=True, help="output .gif or .mp4")
+    anim.add_argument("--fps", type=_positive_float, default=10.0, help="frames per second (10)")
+    anim.add_argument("--speedup", type=_positive_float, default=5.0,
+                      help="simulated seconds per second of animation (5)")
+
     bench = sub.add_parser(
         "bench", help="time the LB-NMPC loop against IPOPT and across platform sizes",
         description="Per-sample compute of the full LB-NMPC loop (L3, paper racetrack): NMHE, "
@@ -290,7 +301,20 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-_COMMANDS = {"run": _cmd_run, "shapes": _cmd_shapes, "paper": _cmd_paper, "bench": _cmd_bench}
+def _cmd_animate(args: argparse.Namespace) -> int:
+    from .animate import animate_run
+
+    run_dir = Path(args.run_dir)
+    if not (run_dir / "meta.json").is_file() or not (run_dir / "timeseries.csv").is_file():
+        raise _UsageError(f"{str(run_dir)!r} is not a run directory (no meta.json and "
+                          "timeseries.csv; write one with 'roboat run SCENARIO --out DIR')")
+    path = animate_run(run_dir, args.out, fps=args.fps, speedup=args.speedup)
+    sys.stdout.write(f"animation written to {path}\n")
+    return EXIT_OK
+
+
+_COMMANDS = {"run": _cmd_run, "shapes": _cmd_shapes, "paper": _cmd_paper, "bench": _cmd_bench,
+             "animate": _cmd_animate}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
