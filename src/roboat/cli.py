@@ -106,6 +106,20 @@ def build_parser() -> argparse.ArgumentParser:
                             "default controller comparison")
     paper.add_argument("--quiet", action="store_true", help="no progress output")
 
+    camp = sub.add_parser(
+        "campaign", help="run a sweep of scenarios (locally or on a Dask cluster)",
+        description="Run every combination of the axes of a sweep file (see the roboat.campaign "
+                    "docstring) as one scenario run each; finished runs are written under "
+                    "DIR/runs/ as they complete and skipped on a re-run; the table of axes and "
+                    "metrics goes to DIR/results.csv (and results.parquet with pyarrow).")
+    camp.add_argument("sweep", metavar="SWEEP.toml", help="sweep file")
+    camp.add_argument("--out", metavar="DIR", default="campaign_out", help="output directory")
+    camp.add_argument("--workers", type=_int_at_least(1), default=None, metavar="N",
+                      help="local worker processes (default: CPUs, at most 4)")
+    camp.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                      help="Dask distributed scheduler address, e.g. tcp://127.0.0.1:8786")
+    camp.add_argument("--quiet", action="store_true", help="no progress bar")
+
     anim = sub.add_parser(
         "animate", help="animate a saved run (GIF, or MP4 with ffmpeg)",
         description="Draw every hull of the platform in its true pose (latch/unlatch events "
@@ -301,6 +315,24 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    from .campaign import load_sweep, run_campaign
+
+    sweep = load_sweep(args.sweep)
+    n = len(sweep.runs())
+    if not args.quiet:
+        where = f"Dask scheduler {args.scheduler}" if args.scheduler else "local processes"
+        sys.stderr.write(f"{_PROG}: campaign of {n} runs on {where} -> {args.out}\n")
+    rows = run_campaign(sweep, args.out, workers=args.workers, scheduler=args.scheduler,
+                        progress=not args.quiet)
+    summary = Path(args.out) / "summary.md"
+    if summary.is_file():
+        sys.stdout.write(summary.read_text())
+    failed = sum(r.get("status") == "failed" for r in rows)
+    sys.stdout.write(f"campaign results written to {args.out} (results.csv, summary.md, runs/)\n")
+    return EXIT_FAILED if failed else EXIT_OK
+
+
 def _cmd_animate(args: argparse.Namespace) -> int:
     from .animate import animate_run
 
@@ -314,7 +346,7 @@ def _cmd_animate(args: argparse.Namespace) -> int:
 
 
 _COMMANDS = {"run": _cmd_run, "shapes": _cmd_shapes, "paper": _cmd_paper, "bench": _cmd_bench,
-             "animate": _cmd_animate}
+             "animate": _cmd_animate, "campaign": _cmd_campaign}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
