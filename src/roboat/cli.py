@@ -78,6 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="override the simulated duration in seconds (> 0)")
     run.add_argument("--quiet", action="store_true", help="no progress bar or metrics table")
     run.add_argument("--no-plots", action="store_true", help="do not write plots")
+    run.add_argument("--mcap", action="store_true",
+                     help="also write DIR/run.mcap for Foxglove (pose, reference, hulls and "
+                          "thrust arrows, alpha and timings; needs roboat[mcap])")
 
     shapes = sub.add_parser(
         "shapes", help="list the named platform shapes",
@@ -251,6 +254,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise _UsageError(f"cannot write results to {str(out_dir)!r}: {exc}") from None
     written = [out_dir / n for n in ("metrics.json", "meta.json", "timeseries.csv")]
+    if args.mcap:
+        from .mcap_log import write_mcap
+
+        try:
+            written.append(write_mcap(result, out_dir / "run.mcap"))
+        except ImportError as exc:
+            raise _UsageError(str(exc)) from None
     if not args.no_plots:
         written += _plots(result, reference, out_dir)
     if not args.quiet:
