@@ -182,6 +182,8 @@ def run_campaign(sweep: Sweep, out: str | Path, workers: int | None = None,
     """
     out = Path(out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
+    for stale in (out / "runs").glob(".*"):  # half-written runs of a killed campaign
+        shutil.rmtree(stale, ignore_errors=True)
     runs = sweep.runs()
     done = {rid for rid, _, _ in runs if (out / "runs" / rid / "row.json").is_file()}
     todo = [r for r in runs if r[0] not in done]
