@@ -18,14 +18,6 @@ from .results import RunResult
 __all__ = ["animate_run"]
 
 
-def _cells_at(result: RunResult, t: float) -> list:
-    cells = result.meta.get("cells") or [[0, 0]]
-    for ev in result.meta.get("events_applied") or []:
-        if ev.get("cells") and ev.get("t", np.inf) <= t:
-            cells = ev["cells"]
-    return cells
-
-
 def animate_run(run: str | Path | RunResult, out: str | Path, fps: float = 10.0,
                 speedup: float = 5.0, max_frames: int = 300, arrow_scale: float = 0.08,
                 dpi: int = 80) -> Path:
@@ -105,7 +97,7 @@ def animate_run(run: str | Path | RunResult, out: str | Path, fps: float = 10.0,
     def draw(k: int) -> None:
         nonlocal quiv
         t = float(result.t[k])
-        cells = _cells_at(result, t)
+        cells = result.cells_at(t)
         key = str(cells)
         if key not in platforms:
             platforms[key] = Platform.from_cells([tuple(c) for c in cells])

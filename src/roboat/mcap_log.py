@@ -84,8 +84,6 @@ def write_mcap(run: str | Path | RunResult, path: str | Path, arrow_scale: float
         w.add_message(proto_channel("/reference", SceneUpdate), log_time=0, publish_time=0,
                       data=ref.SerializeToString())
         names = result.meta.get("alpha_names") or [f"p{i}" for i in range(result.alpha.shape[1])]
-        cells0 = result.meta.get("cells") or [[0, 0]]
-        events = [e for e in (result.meta.get("events_applied") or []) if e.get("cells")]
         platforms: dict[str, Platform] = {}
         for k in range(result.n_samples):
             t = float(result.t[k]) - t0
@@ -98,10 +96,7 @@ def write_mcap(run: str | Path | RunResult, path: str | Path, arrow_scale: float
             tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = qx, qy, qz, qw
             w.add_message(proto_channel("/tf", FrameTransform), log_time=stamp, publish_time=stamp,
                           data=tf.SerializeToString())
-            cells = cells0
-            for e in events:
-                if e["t"] <= result.t[k]:
-                    cells = e["cells"]
+            cells = result.cells_at(float(result.t[k]))
             key = str(cells)
             if key not in platforms:
                 platforms[key] = Platform.from_cells([tuple(c) for c in cells])

@@ -112,11 +112,7 @@ def _tex(name: str) -> str:
 def _platform_outline(result: RunResult, t: float | None = None) -> np.ndarray | None:
     """Body-frame hull corners (n, 4, 2) of the run's platform at time ``t`` (latch and
     unlatch events change it), or None if unknown."""
-    cells = result.meta.get("cells")
-    if t is not None:
-        for ev in result.meta.get("events_applied") or []:
-            if ev.get("cells") and ev.get("t", np.inf) <= t:
-                cells = ev["cells"]
+    cells = result.meta.get("cells") if t is None else result.cells_at(t)
     if not cells:
         return None
     try:

@@ -100,6 +100,14 @@ class RunResult:
         """Time-indexed Euclidean tracking error ``||(E, N) - (E_r, N_r)||`` (m)."""
         return np.hypot(self.x[:, 0] - self.x_ref[:, 0], self.x[:, 1] - self.x_ref[:, 1])
 
+    def cells_at(self, t: float) -> list[list[int]]:
+        """The platform's latch-grid cells at time ``t`` (latch/unlatch events change them)."""
+        cells = self.meta.get("cells") or [[0, 0]]
+        for ev in self.meta.get("events_applied") or []:
+            if ev.get("cells") and ev.get("t", float("inf")) <= t:
+                cells = ev["cells"]
+        return cells
+
     def metrics(self, alpha_window: float = 30.0) -> dict[str, Any]:
         """The tracking and compute figures of this run.
 
