@@ -63,10 +63,11 @@ def animate_run(run: str | Path | RunResult, out: str | Path, fps: float = 10.0,
     if K == 0:
         raise ValueError("the run has no samples to animate")
     dt = float(result.meta.get("dt", 0.2))
-    step = max(1, int(round(speedup / fps / dt)))
-    frames = list(range(0, K, step))
-    if len(frames) > max_frames:
-        frames = list(np.linspace(0, K - 1, max_frames).round().astype(int))
+    # one frame every speedup/fps simulated seconds (nearest sample), at most max_frames
+    t_frames = np.arange(0.0, float(result.t[-1] - result.t[0]) + 1e-9, speedup / fps)
+    if t_frames.size > max_frames:
+        t_frames = np.linspace(0.0, float(result.t[-1] - result.t[0]), max_frames)
+    frames = list(dict.fromkeys(np.clip(np.round(t_frames / dt).astype(int), 0, K - 1).tolist()))
 
     fig = Figure(figsize=(7.0, 5.0))
     FigureCanvasAgg(fig)

@@ -116,7 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "DIR/runs/ as they complete and skipped on a re-run; the table of axes and "
                     "metrics goes to DIR/results.csv (and results.parquet with pyarrow).")
     camp.add_argument("sweep", metavar="SWEEP.toml", help="sweep file")
-    camp.add_argument("--out", metavar="DIR", default="campaign_out", help="output directory")
+    camp.add_argument("--out", metavar="DIR", default="campaign_out",
+                      help="output directory (default: campaign_out)")
     camp.add_argument("--workers", type=_int_at_least(1), default=None, metavar="N",
                       help="local worker processes (default: CPUs, at most 4)")
     camp.add_argument("--scheduler", metavar="ADDRESS", default=None,
@@ -132,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     anim.add_argument("--out", metavar="FILE", required=True, help="output .gif or .mp4")
     anim.add_argument("--fps", type=_positive_float, default=10.0, help="frames per second (10)")
     anim.add_argument("--speedup", type=_positive_float, default=5.0,
-                      help="simulated seconds per second of animation (5)")
+                      help="simulated seconds per second of animation (5); at most 300 frames")
 
     bench = sub.add_parser(
         "bench", help="time the LB-NMPC loop against IPOPT and across platform sizes",
@@ -253,7 +254,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         result.save(out_dir)
     except OSError as exc:
         raise _UsageError(f"cannot write results to {str(out_dir)!r}: {exc}") from None
-    written = [out_dir / n for n in ("metrics.json", "meta.json", "timeseries.csv")]
+    written = [out_dir / n for n in ("metrics.json", "meta.json", "timeseries.csv",
+                                      "timeseries.parquet") if (out_dir / n).is_file()]
     if args.mcap:
         from .mcap_log import write_mcap
 
@@ -329,10 +331,12 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     from .campaign import load_sweep, run_campaign
 
     sweep = load_sweep(args.sweep)
-    n = len(sweep.runs())
+    runs = sweep.runs()
+    done = sum((Path(args.out) / "runs" / rid / "row.json").is_file() for rid, _, _ in runs)
     if not args.quiet:
         where = f"Dask scheduler {args.scheduler}" if args.scheduler else "local processes"
-        sys.stderr.write(f"{_PROG}: campaign of {n} runs on {where} -> {args.out}\n")
+        sys.stderr.write(f"{_PROG}: campaign of {len(runs)} runs ({done} already done, "
+                         f"{len(runs) - done} to run) on {where} -> {args.out}\n")
     rows = run_campaign(sweep, args.out, workers=args.workers, scheduler=args.scheduler,
                         progress=not args.quiet)
     summary = Path(args.out) / "summary.md"
@@ -347,6 +351,8 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     from .animate import animate_run
 
     run_dir = Path(args.run_dir)
+    if not run_dir.exists():
+        raise _UsageError(f"{str(run_dir)!r} does not exist")
     if not (run_dir / "meta.json").is_file() or not (run_dir / "timeseries.csv").is_file():
         raise _UsageError(f"{str(run_dir)!r} is not a run directory (no meta.json and "
                           "timeseries.csv; write one with 'roboat run SCENARIO --out DIR')")

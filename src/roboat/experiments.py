@@ -147,7 +147,8 @@ def _summarise(runs: list[RunResult]) -> dict[str, Any]:
 
 def _progress_printer(total: int, stream: Any = sys.stderr) -> Callable[[str], None]:
     start = time.perf_counter()
-    state = {"done": 0}
+    state = {"done": 0, "tenth": -1}
+    tty = bool(getattr(stream, "isatty", lambda: False)())
 
     def tick(label: str) -> None:
         state["done"] += 1
@@ -155,9 +156,12 @@ def _progress_printer(total: int, stream: Any = sys.stderr) -> Callable[[str], N
         el = time.perf_counter() - start
         eta = el / d * (total - d)
         bar = "#" * int(30 * d / total)
-        stream.write(f"\r[{bar:<30}] {d}/{total} runs  {el:5.0f}s elapsed  ETA {eta:4.0f}s  {label:<32}")
-        if d == total:
-            stream.write("\n")
+        line = f"[{bar:<30}] {d}/{total} runs  {el:5.0f}s elapsed  ETA {eta:4.0f}s  {label:<32}"
+        if tty:  # redraw in place
+            stream.write("\r" + line + ("\n" if d == total else ""))
+        elif int(10 * d / total) != state["tenth"]:  # a log file: one line per tenth
+            state["tenth"] = int(10 * d / total)
+            stream.write(line.rstrip() + "\n")
         stream.flush()
 
     return tick
