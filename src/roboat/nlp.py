@@ -80,21 +80,21 @@ class IpoptOcp:
         r = self.rti
         nx, nu, N, ns = self._shapes
         xg, ug = r.iterate() if warm is None else warm
-        w0 = np.concatenate([xg.T.ravel(order="F") if False else xg.ravel(), ug.ravel(), np.zeros(ns)])
-        # CasADi vec() is column-major over (nx, N+1): stage by stage == xg.ravel() row-major
+        # CasADi vec() of (nx, N+1) is column-major: stage by stage == row-major (N+1, nx)
+        w0 = np.concatenate([xg.ravel(), ug.ravel(), np.zeros(ns)])
         p0 = r.p0 if r.p0.size else np.zeros(1)
         x0v = np.zeros(nx) if x0 is None else np.asarray(x0, float)
         parts = [r.p.ravel(), p0, x0v, r.u_prev if nu else np.zeros(0)]
         if ns:
             parts += [r.lbx, r.ubx]
         p = np.concatenate(parts)
-        lbw = np.concatenate([np.tile(r.lbx0 if not r.ocp.x0_fixed else np.full(nx, -np.inf), 1),
+        lbw = np.concatenate([r.lbx0 if not r.ocp.x0_fixed else np.full(nx, -np.inf),
                               np.full(N * nx, -np.inf), np.tile(r.lbu, N), np.zeros(ns)])
-        ubw = np.concatenate([np.tile(r.ubx0 if not r.ocp.x0_fixed else np.full(nx, np.inf), 1),
+        ubw = np.concatenate([r.ubx0 if not r.ocp.x0_fixed else np.full(nx, np.inf),
                               np.full(N * nx, np.inf), np.tile(r.ubu, N), np.full(ns, np.inf)])
         lbw = np.where(np.abs(lbw) >= 1e19, -np.inf, lbw)
         ubw = np.where(np.abs(ubw) >= 1e19, np.inf, ubw)
-        lbg = np.concatenate([np.zeros(self._n_eq), np.zeros(self._ng - self._n_eq)])
+        lbg = np.zeros(self._ng)
         ubg = np.concatenate([np.zeros(self._n_eq), np.full(self._ng - self._n_eq, np.inf)])
         sol = self.solver(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
         w = np.asarray(sol["x"]).ravel()
