@@ -24,7 +24,7 @@ def _solve(fn, H, f, lb, ub, act=None):
     w = np.zeros(n)
     act = np.zeros(n, dtype=np.int32) if act is None else act.astype(np.int32)
     work = np.zeros(n * n + 4 * n)
-    iwork = np.zeros(n + 4, dtype=np.int32)
+    iwork = np.zeros(2 * n + 4, dtype=np.int32)
     H = np.ascontiguousarray(H)
     rc = fn(n, H.ctypes.data, f.ctypes.data, lb.ctypes.data, ub.ctypes.data, w.ctypes.data,
             act.ctypes.data, work.ctypes.data, iwork.ctypes.data, None, None, -1)

@@ -26,7 +26,7 @@ import numpy as np
 
 __all__ = ["cache_dir", "NativeKernel", "KernelUnavailable"]
 
-_FLAGS = ("-O3", "-fPIC", "-shared")  # -O3 measured ~20 % faster than -O2 here
+_FLAGS = ("-O3", "-fopenmp-simd", "-fPIC", "-shared")  # -O3 measured ~20 % faster than -O2 here
 _KERNEL = Path(__file__).with_name("csrc") / "rti_kernel.c"
 _warned = False
 
@@ -57,12 +57,15 @@ def warn_fallback(reason: str) -> None:
         _warned = True
 
 
-def _build(functions: list[ca.Function], has_init: bool, tag: str) -> Path:
+def _build(functions: list[ca.Function], has_init: bool, tag: str,
+           dims: tuple[int, ...]) -> Path:
     cc = _compiler()
     if cc is None:
         raise KernelUnavailable("no C compiler found")
     kernel_src = _KERNEL.read_text()
-    blob = "".join(f.serialize() for f in functions) + kernel_src + "|".join(_FLAGS) + ca.__version__
+    defines = "".join(f"#define RB_D{i} {int(v)}\n" for i, v in enumerate(dims))
+    blob = ("".join(f.serialize() for f in functions) + kernel_src + defines + "|".join(_FLAGS)
+            + ca.__version__)
     key = hashlib.sha256(blob.encode()).hexdigest()[:20]
     d = cache_dir()
     so = d / f"roboat_{tag}_{key}.so"
@@ -77,6 +80,7 @@ def _build(functions: list[ca.Function], has_init: bool, tag: str) -> Path:
             src = Path(cg.generate(tmp + os.sep))
             with open(src, "a") as fh:
                 fh.write("\n#define RB_HAS_INIT 1\n" if has_init else "\n")
+                fh.write(defines)
                 fh.write(kernel_src)
             out = Path(tmp) / so.name
             subprocess.run([cc, *_FLAGS, str(src), "-o", str(out), "-lm"], check=True,
@@ -112,7 +116,7 @@ class NativeKernel:
     def __init__(self, stage: ca.Function, term: ca.Function, init: ca.Function | None,
                  dims: tuple[int, ...], du_weight: np.ndarray | None, tag: str):
         funcs = [stage, term] + ([init] if init is not None else [])
-        self.path = _build(funcs, init is not None, tag)
+        self.path = _build(funcs, init is not None, tag, tuple(int(v) for v in dims))
         try:
             lib = ctypes.CDLL(str(self.path))
         except OSError as exc:
@@ -129,7 +133,7 @@ class NativeKernel:
         nwork = int(lib.roboat_work_size(self._dims.ctypes.data))
         self._work = np.zeros(nwork + 16)
         self._fwork = np.zeros(nw * nw + 4 * nw + nrN + nwork + 16)
-        self._iwork = np.zeros(nw + 4, dtype=np.int32)
+        self._iwork = np.zeros(2 * nw + 4, dtype=np.int32)
         # problem data owned here (fixed addresses)
         self.X = np.zeros((N + 1, nx))
         self._U = np.zeros((N, max(nu, 1)))
@@ -145,7 +149,12 @@ class NativeKernel:
         self.g = np.zeros(ncol)
         self.JNG = np.zeros((nrN, ncol))
         self.rN = np.zeros(nrN)
-        self.G = np.zeros((N + 1, nx, ncol))
+        lib.roboat_nxp.restype = ctypes.c_longlong
+        nxp = int(lib.roboat_nxp())
+        # sensitivities by columns, zero-padded (the kernel's layout); GT is the (N+1, nx,
+        # ncol) view: GT[k] = d x_k / d [x_0, u_0..u_{N-1}]
+        self.G = np.zeros((N + 1, ncol, nxp))
+        self.GT = self.G[:, :, :nx].transpose(0, 2, 1)
         self.gx = np.zeros((N + 1, nx))
         self.Hd = np.zeros((nw, nw))
         self.gd = np.zeros(nw)

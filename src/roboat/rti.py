@@ -267,16 +267,16 @@ class RtiSolver:
         off = nx - self._nfree
         nw = self._nw
         q = {"H": k.Hd, "g": k.gd, "JNT": k.JNTd, "rN": k.rN,
-             "Gd3": k.G[:, :, off:], "g_all": k.gx.reshape(-1)}
+             "Gd3": k.GT[:, :, off:], "g_all": k.gx.reshape(-1)}
         if ocp.x0_fixed:
             q["Fx"] = k.Fx
-            q["Gx3"] = k.G[:, :, :nx]
+            q["Gx3"] = k.GT[:, :, :nx]
         if self._ns:
             idx = list(ocp.soft_idx)
-            q["Gs"] = k.G[1:, idx, off:].reshape(N * self._ns, nw)
+            q["Gs"] = k.GT[1:, idx, off:].reshape(N * self._ns, nw)
             q["gs"] = (k.gx[1:, idx] + self._x[1:, idx]).ravel()
             if ocp.x0_fixed:
-                q["Gsx"] = k.G[1:, idx, :nx].reshape(N * self._ns, nx)
+                q["Gsx"] = k.GT[1:, idx, :nx].reshape(N * self._ns, nx)
         return q
 
     def feedback(self, x0: np.ndarray | None = None, p_last: np.ndarray | None = None) -> QpInfo:

@@ -1,17 +1,41 @@
-/* roboat RTI preparation kernel: linearise every shooting interval (CasADi-generated
- * rb_stage / rb_term / rb_init), eliminate the states (forward sensitivities G_k) and
- * form the dense Gauss-Newton QP over all blocks w = [dx0; du_0; ...; du_{N-1}] with an
- * O(N^2) backward recursion (no N^3 J'J product).
+/* roboat RTI kernel: linearise every shooting interval (CasADi-generated rb_stage /
+ * rb_term / rb_init), eliminate the states (forward sensitivities G_k), form the dense
+ * Gauss-Newton QP over w = [dx0; du_0; ...; du_{N-1}] with an O(N^2) backward recursion,
+ * and solve it with a warm-started box-constrained active-set method.
  *
- * Layout (row-major): X (N+1, nx), U (N, nu), P (N+1, np), outputs
- *   H (ncol, ncol), g (ncol), JNG (nrN, ncol), rN (nrN), G (N+1, nx, ncol), gx (N+1, nx)
- * with ncol = nx + N nu. Column-major CasADi outputs are read through macros.
- * This file is appended to the generated code of the stage functions.
+ * The generator defines the dimensions as compile-time constants (RB_D0..RB_D8: one
+ * library per OCP structure), so every small loop has a known trip count and the
+ * per-column products below are fixed-size vector operations.
+ *
+ * Layout: X (N+1, nx), U (N, nu), P (N+1, np) row-major; outputs H (ncol, ncol) and
+ * JNG (nrN, ncol) row-major, g (ncol), gx (N+1, nx), and the sensitivities G stored by
+ * columns: G[k][c][0:NXP] is column c of G_k (nx entries, zero-padded to NXP), the layout
+ * in which G_{k+1} = A_k G_k and Y_k = W_k G_k + A_k' Y_{k+1} are column-wise mat-vecs.
+ * CasADi outputs are column-major and read through CM(). This file is appended to the
+ * generated code of the stage functions.
  */
 #include <string.h>
 #include <math.h>
 
 typedef long long rb_int;
+
+#ifndef RB_D8
+#error "rti_kernel.c needs the dimensions RB_D0..RB_D8 (defined by roboat.codegen)"
+#endif
+#define NX ((rb_int)RB_D0)
+#define NU ((rb_int)RB_D1)
+#define N_ ((rb_int)RB_D2)
+#define NP ((rb_int)RB_D3)
+#define NR ((rb_int)RB_D4)
+#define NRN ((rb_int)RB_D5)
+#define NR0 ((rb_int)RB_D6)
+#define NFREE ((rb_int)RB_D8)
+#define NCOL (NX + N_ * NU)
+#define NW (NCOL - (NX - NFREE))
+#define OFF (NX - NFREE)
+#define NXP (((RB_D0) + 3) / 4 * 4)
+#define NUP ((RB_D1) > 0 ? ((RB_D1) + 3) / 4 * 4 : 4)
+#define RB_PER (NX + NX * NX + NX * NU + NR + NR * NX + NR * NU)
 
 int rb_stage(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int rb_stage_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w);
@@ -22,21 +46,29 @@ int rb_init(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_r
 int rb_init_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w);
 #endif
 
-/* dims: nx, nu, N, np, nr, nrN, nr0, np0, nfree */
+/* Dot product; the pragma lets the compiler vectorise the sum (-fopenmp-simd). */
+static inline double rb_dot(rb_int n, const double* a, const double* b) {
+  double s = 0.0;
+  rb_int k;
+#pragma omp simd reduction(+:s)
+  for (k = 0; k < n; ++k) s += a[k] * b[k];
+  return s;
+}
+
+rb_int roboat_nxp(void) { return NXP; }
+
+/* dims: nx, nu, N, np, nr, nrN, nr0, np0, nfree (compile-time: RB_D0..RB_D8) */
 rb_int roboat_work_size(const rb_int* d) {
-  rb_int nx = d[0], nu = d[1], N = d[2], nr = d[4], nrN = d[5], nr0 = d[6];
-  rb_int ncol = nx + N * nu;
   casadi_int a, r, iw, w, tot_iw = 0, tot_w = 0;
+  (void)d;
   rb_stage_work(&a, &r, &iw, &w); if (iw > tot_iw) tot_iw = iw; if (w > tot_w) tot_w = w;
   rb_term_work(&a, &r, &iw, &w); if (iw > tot_iw) tot_iw = iw; if (w > tot_w) tot_w = w;
 #ifdef RB_HAS_INIT
   rb_init_work(&a, &r, &iw, &w); if (iw > tot_iw) tot_iw = iw; if (w > tot_w) tot_w = w;
 #endif
-  /* per stage: xn, A, B, r, Jx, Ju ; plus Y (2 x nx x ncol), lam (2 nx), rho, W, tmp */
-  rb_int per = nx + nx * nx + nx * nu + nr + nr * nx + nr * nu;
-  rb_int n = N * per + (nrN + nrN * nx) + (nr0 + nr0 * nx) + 2 * nx * ncol + 2 * nx
-           + N * nr + nrN + nx * nx + nu * nx + nu * nu + ncol + tot_w + tot_iw + 64;
-  return n;
+  /* per stage: xn, A, B, r, Jx, Ju ; plus Y (2 x ncol x NXP), lam (2 NXP), rho, casadi work */
+  return N_ * RB_PER + (NRN + NRN * NX) + (NR0 + NR0 * NX) + 2 * NCOL * NXP + 2 * NXP
+         + N_ * NR + NRN + NCOL + (rb_int)tot_w + (rb_int)tot_iw + 64;
 }
 
 int roboat_term(const rb_int* d, const double* x, const double* p, double* r, double* work);
@@ -53,211 +85,227 @@ static casadi_int* rb_iw(double* cw) {
 
 #define CM(M, i, j, ld) ((M)[(i) + (j) * (ld)]) /* column-major access */
 
+/* y[0:NXP] += sum_m M[m][0:NXP] * x[m]  (M: NX padded columns) */
+static inline void rb_mv_acc(const double (*M)[NXP], const double* x, double* y) {
+  rb_int m, i;
+  for (m = 0; m < NX; ++m) {
+    const double s = x[m];
+    for (i = 0; i < NXP; ++i) y[i] += M[m][i] * s;
+  }
+}
+
 int roboat_prepare(const rb_int* d, const double* X, const double* U, const double* P,
                    const double* P0, const double* UP, const double* Wdu,
                    double* H, double* g, double* JNG, double* rNout, double* G, double* gx,
                    double* work) {
-  const rb_int nx = d[0], nu = d[1], N = d[2], np = d[3], nr = d[4], nrN = d[5], nr0 = d[6];
-  const rb_int ncol = nx + N * nu;
-  const rb_int per = nx + nx * nx + nx * nu + nr + nr * nx + nr * nu;
   double* st = work;                       /* stage outputs */
-  double* tN = st + N * per;               /* rN, JN */
-  double* t0 = tN + nrN + nrN * nx;        /* r0, J0 */
-  double* Y = t0 + nr0 + nr0 * nx;         /* nx x ncol (row-major) */
-  double* Yn = Y + nx * ncol;
-  double* lam = Yn + nx * ncol;
-  double* lamn = lam + nx;
-  double* rho = lamn + nx;                 /* N x nr, then nrN */
-  double* rhoN = rho + N * nr;
-  double* W = rhoN + nrN;                  /* nx x nx */
-  double* S = W + nx * nx;                 /* nu x nx */
-  double* R = S + nu * nx;                 /* nu x nu */
-  double* tmp = R + nu * nu;               /* ncol */
-  double* cw = tmp + ncol;                 /* casadi work */
+  double* tN = st + N_ * RB_PER;           /* rN, JN */
+  double* t0 = tN + NRN + NRN * NX;        /* r0, J0 */
+  double* Y = t0 + NR0 + NR0 * NX;         /* ncol x NXP: column c of Y_k at Y + c NXP */
+  double* Yn = Y + NCOL * NXP;
+  double* lam = Yn + NCOL * NXP;
+  double* lamn = lam + NXP;
+  double* rho = lamn + NXP;                /* N x nr, then nrN */
+  double* rhoN = rho + N_ * NR;
+  double* cw = rhoN + NRN + NCOL;          /* casadi work */
   casadi_int* ciw = rb_iw(cw);
+  double Ap[NX][NXP], Wp[NX][NXP], Btp[NX][NUP], Sp[NX][NUP];
   rb_int k, i, j, c, m;
+  (void)d; (void)P0;
   /* 1. linearise each interval */
-  for (k = 0; k < N; ++k) {
-    double* o = st + k * per;
-    const double* arg[3] = {X + k * nx, U + k * nu, P + k * np};
-    double* res[6] = {o, o + nx, o + nx + nx * nx, o + nx + nx * nx + nx * nu,
-                      o + nx + nx * nx + nx * nu + nr, o + nx + nx * nx + nx * nu + nr + nr * nx};
+  for (k = 0; k < N_; ++k) {
+    double* o = st + k * RB_PER;
+    const double* arg[3] = {X + k * NX, U + k * NU, P + k * NP};
+    double* res[6] = {o, o + NX, o + NX + NX * NX, o + NX + NX * NX + NX * NU,
+                      o + NX + NX * NX + NX * NU + NR, o + NX + NX * NX + NX * NU + NR + NR * NX};
     if (rb_stage(arg, res, ciw, cw, 0)) return 1;
   }
   {
-    const double* arg[2] = {X + N * nx, P + N * np};
-    double* res[2] = {tN, tN + nrN};
+    const double* arg[2] = {X + N_ * NX, P + N_ * NP};
+    double* res[2] = {tN, tN + NRN};
     if (rb_term(arg, res, ciw, cw, 0)) return 2;
   }
 #ifdef RB_HAS_INIT
   {
     const double* arg[2] = {X, P0};
-    double* res[2] = {t0, t0 + nr0};
+    double* res[2] = {t0, t0 + NR0};
     if (rb_init(arg, res, ciw, cw, 0)) return 3;
   }
 #endif
-#define XN(k) (st + (k) * per)
-#define AM(k) (st + (k) * per + nx)
-#define BM(k) (st + (k) * per + nx + nx * nx)
-#define RV(k) (st + (k) * per + nx + nx * nx + nx * nu)
-#define JX(k) (st + (k) * per + nx + nx * nx + nx * nu + nr)
-#define JU(k) (st + (k) * per + nx + nx * nx + nx * nu + nr + nr * nx)
-#define GK(k) (G + (k) * nx * ncol)
-  /* 2. forward sensitivities G_k (row-major nx x ncol) and offsets gx_k */
-  memset(G, 0, sizeof(double) * (N + 1) * nx * ncol);
-  memset(gx, 0, sizeof(double) * (N + 1) * nx);
-  for (i = 0; i < nx; ++i) GK(0)[i * ncol + i] = 1.0;
-  for (k = 0; k < N; ++k) {
+#define XN(k) (st + (k) * RB_PER)
+#define AM(k) (st + (k) * RB_PER + NX)
+#define BM(k) (st + (k) * RB_PER + NX + NX * NX)
+#define RV(k) (st + (k) * RB_PER + NX + NX * NX + NX * NU)
+#define JX(k) (st + (k) * RB_PER + NX + NX * NX + NX * NU + NR)
+#define JU(k) (st + (k) * RB_PER + NX + NX * NX + NX * NU + NR + NR * NX)
+#define GC(k, c) (G + ((k) * NCOL + (c)) * NXP) /* column c of G_k (NXP entries) */
+  /* 2. forward sensitivities G_k (column-major, padded) and offsets gx_k; columns at and
+   * beyond nx + k nu of G_k are never written (zero from allocation) */
+  for (c = 0; c < NX; ++c) {
+    for (i = 0; i < NXP; ++i) GC(0, c)[i] = 0.0;
+    GC(0, c)[c] = 1.0;
+  }
+  for (i = 0; i < NX; ++i) gx[i] = 0.0;
+  for (k = 0; k < N_; ++k) {
     const double* A = AM(k);
     const double* B = BM(k);
-    const rb_int cols = nx + k * nu;
-    double* Gp = GK(k);
-    double* Gq = GK(k + 1);
-    for (i = 0; i < nx; ++i) {
-      double* row = Gq + i * ncol;
-      for (m = 0; m < nx; ++m) {
-        const double a = CM(A, i, m, nx);
-        if (a != 0.0) {
-          const double* prow = Gp + m * ncol;
-          for (c = 0; c < cols; ++c) row[c] += a * prow[c];
-        }
-      }
-      for (j = 0; j < nu; ++j) row[cols + j] = CM(B, i, j, nx);
-      {
-        double s = XN(k)[i] - X[(k + 1) * nx + i];
-        for (m = 0; m < nx; ++m) s += CM(A, i, m, nx) * gx[k * nx + m];
-        gx[(k + 1) * nx + i] = s;
-      }
+    const rb_int cols = NX + k * NU;
+    for (m = 0; m < NX; ++m) {
+      for (i = 0; i < NX; ++i) Ap[m][i] = CM(A, i, m, NX);
+      for (i = NX; i < NXP; ++i) Ap[m][i] = 0.0;
+    }
+    for (c = 0; c < cols; ++c) {
+      double y[NXP] = {0};
+      rb_mv_acc(Ap, GC(k, c), y);
+      for (i = 0; i < NXP; ++i) GC(k + 1, c)[i] = y[i];
+    }
+    for (j = 0; j < NU; ++j) {
+      double* col = GC(k + 1, cols + j);
+      for (i = 0; i < NX; ++i) col[i] = CM(B, i, j, NX);
+      for (i = NX; i < NXP; ++i) col[i] = 0.0;
+    }
+    for (i = 0; i < NX; ++i) {
+      double s = XN(k)[i] - X[(k + 1) * NX + i];
+      for (m = 0; m < NX; ++m) s += CM(A, i, m, NX) * gx[k * NX + m];
+      gx[(k + 1) * NX + i] = s;
     }
   }
   /* residual offsets rho_k = r_k + Jx_k gx_k */
-  for (k = 0; k < N; ++k) {
+  for (k = 0; k < N_; ++k) {
     const double* J = JX(k);
-    for (i = 0; i < nr; ++i) {
+    for (i = 0; i < NR; ++i) {
       double s = RV(k)[i];
-      for (m = 0; m < nx; ++m) s += CM(J, i, m, nr) * gx[k * nx + m];
-      rho[k * nr + i] = s;
+      for (m = 0; m < NX; ++m) s += CM(J, i, m, NR) * gx[k * NX + m];
+      rho[k * NR + i] = s;
     }
   }
-  for (i = 0; i < nrN; ++i) {
+  for (i = 0; i < NRN; ++i) {
     double s = tN[i];
-    for (m = 0; m < nx; ++m) s += CM(tN + nrN, i, m, nrN) * gx[N * nx + m];
+    for (m = 0; m < NX; ++m) s += CM(tN + NRN, i, m, NRN) * gx[N_ * NX + m];
     rhoN[i] = s;
     rNout[i] = tN[i];
   }
-  /* JN G_N */
-  for (i = 0; i < nrN; ++i)
-    for (c = 0; c < ncol; ++c) {
+  /* JN G_N (row-major nrN x ncol) */
+  for (c = 0; c < NCOL; ++c) {
+    const double* gc = GC(N_, c);
+    for (i = 0; i < NRN; ++i) {
       double s = 0.0;
-      for (m = 0; m < nx; ++m) s += CM(tN + nrN, i, m, nrN) * GK(N)[m * ncol + c];
-      JNG[i * ncol + c] = s;
+      for (m = 0; m < NX; ++m) s += CM(tN + NRN, i, m, NRN) * gc[m];
+      JNG[i * NCOL + c] = s;
     }
-  /* 3. backward recursion: Y_k = W_k G_k + A_k' Y_{k+1}, lam_k = Jx_k' rho_k + A_k' lam_{k+1} */
-  memset(H, 0, sizeof(double) * ncol * ncol);
-  memset(g, 0, sizeof(double) * ncol);
-  for (k = N; k >= 0; --k) {
-    const rb_int cols = nx + k * nu;
+  }
+  /* 3. backward recursion: Y_k = W_k G_k + A_k' Y_{k+1}, lam_k = Jx_k' rho_k + A_k' lam_{k+1};
+   * block row k-1 of H (u_{k-1}) = B_{k-1}' Y_k + S_{k-1} G_{k-1} + R_{k-1} */
+  memset(H, 0, sizeof(double) * NCOL * NCOL);
+  for (k = N_; k >= 0; --k) {
+    const rb_int cols = NX + k * NU;
     const double* J;
     const double* rr;
     rb_int nrk;
-    if (k == N) { J = tN + nrN; rr = rhoN; nrk = nrN; }
-    else { J = JX(k); rr = rho + k * nr; nrk = nr; }
-    /* W = J'J (+ init residual at k = 0) */
-    for (i = 0; i < nx; ++i)
-      for (j = 0; j < nx; ++j) {
+    if (k == N_) { J = tN + NRN; rr = rhoN; nrk = NRN; }
+    else { J = JX(k); rr = rho + k * NR; nrk = NR; }
+    /* W = J'J (+ arrival residual at k = 0), symmetric: columns = rows */
+    for (i = 0; i < NX; ++i) {
+      for (j = 0; j <= i; ++j) {
         double s = 0.0;
         for (m = 0; m < nrk; ++m) s += CM(J, m, i, nrk) * CM(J, m, j, nrk);
-        W[i * nx + j] = s;
+        Wp[i][j] = s;
+        Wp[j][i] = s;
       }
-    for (i = 0; i < nx; ++i) {
-      double s = 0.0;
-      for (m = 0; m < nrk; ++m) s += CM(J, m, i, nrk) * rr[m];
-      lamn[i] = s;
+      for (j = NX; j < NXP; ++j) Wp[i][j] = 0.0;
+      {
+        double s = 0.0;
+        for (m = 0; m < nrk; ++m) s += CM(J, m, i, nrk) * rr[m];
+        lamn[i] = s;
+      }
     }
 #ifdef RB_HAS_INIT
     if (k == 0) {
-      const double* J0 = t0 + nr0;
-      for (i = 0; i < nx; ++i) {
-        for (j = 0; j < nx; ++j) {
+      const double* J0 = t0 + NR0;
+      for (i = 0; i < NX; ++i) {
+        for (j = 0; j < NX; ++j) {
           double s = 0.0;
-          for (m = 0; m < nr0; ++m) s += CM(J0, m, i, nr0) * CM(J0, m, j, nr0);
-          W[i * nx + j] += s;
+          for (m = 0; m < NR0; ++m) s += CM(J0, m, i, NR0) * CM(J0, m, j, NR0);
+          Wp[j][i] += s;
         }
         {
           double s = 0.0;
-          for (m = 0; m < nr0; ++m) s += CM(J0, m, i, nr0) * t0[m];
+          for (m = 0; m < NR0; ++m) s += CM(J0, m, i, NR0) * t0[m];
           lamn[i] += s;
         }
       }
     }
 #endif
-    for (i = 0; i < nx; ++i) {
-      double* yrow = Yn + i * ncol;
-      for (c = 0; c < cols; ++c) yrow[c] = 0.0;
-      for (m = 0; m < nx; ++m) {
-        const double w = W[i * nx + m];
-        if (w != 0.0) {
-          const double* grow = GK(k) + m * ncol;
-          for (c = 0; c < cols; ++c) yrow[c] += w * grow[c];
-        }
+    if (k < N_) {
+      const double* A = AM(k);
+      /* (A')[:, m] = row m of A */
+      for (m = 0; m < NX; ++m) {
+        for (i = 0; i < NX; ++i) Ap[m][i] = CM(A, m, i, NX);
+        for (i = NX; i < NXP; ++i) Ap[m][i] = 0.0;
       }
-      if (k < N) {
-        const double* A = AM(k);
-        for (m = 0; m < nx; ++m) {
-          const double a = CM(A, m, i, nx); /* (A')_{i m} */
-          if (a != 0.0) {
-            const double* yr = Y + m * ncol;
-            for (c = 0; c < cols; ++c) yrow[c] += a * yr[c];
-          }
-          lamn[i] += a * lam[m];
-        }
+      for (i = 0; i < NX; ++i) {
+        double s = 0.0;
+        for (m = 0; m < NX; ++m) s += CM(A, m, i, NX) * lam[m];
+        lamn[i] += s;
+      }
+      for (c = 0; c < cols; ++c) {
+        double y[NXP] = {0};
+        rb_mv_acc(Wp, GC(k, c), y);
+        rb_mv_acc(Ap, Y + c * NXP, y);
+        for (i = 0; i < NXP; ++i) Yn[c * NXP + i] = y[i];
+      }
+    } else {
+      for (c = 0; c < cols; ++c) {
+        double y[NXP] = {0};
+        rb_mv_acc(Wp, GC(k, c), y);
+        for (i = 0; i < NXP; ++i) Yn[c * NXP + i] = y[i];
       }
     }
     if (k >= 1) {
-      /* rows of block k (= u_{k-1}): H[blk, :cols] = B_{k-1}' Y_k ; + S G_{k-1} ; + R */
       const rb_int kk = k - 1;
       const double* B = BM(kk);
       const double* Ju = JU(kk);
       const double* Jx = JX(kk);
-      const rb_int r0 = nx + kk * nu;
-      for (i = 0; i < nu; ++i) {
-        double* hrow = H + (r0 + i) * ncol;
-        for (m = 0; m < nx; ++m) {
-          const double b = CM(B, m, i, nx);
-          if (b != 0.0) {
-            const double* yr = Yn + m * ncol;
-            for (c = 0; c < cols; ++c) hrow[c] += b * yr[c];
-          }
-        }
-        /* S = Ju' Jx (nu x nx) */
-        for (m = 0; m < nx; ++m) {
+      const rb_int r0 = NX + kk * NU;
+      for (m = 0; m < NX; ++m) {
+        for (i = 0; i < NU; ++i) {
           double s = 0.0;
-          for (j = 0; j < nr; ++j) s += CM(Ju, j, i, nr) * CM(Jx, j, m, nr);
-          S[i * nx + m] = s;
+          for (j = 0; j < NR; ++j) s += CM(Ju, j, i, NR) * CM(Jx, j, m, NR);
+          Btp[m][i] = CM(B, m, i, NX);
+          Sp[m][i] = s; /* S = Ju' Jx (nu x nx), stored by columns */
         }
-        for (m = 0; m < nx; ++m) {
-          const double s = S[i * nx + m];
-          if (s != 0.0) {
-            const double* grow = GK(kk) + m * ncol;
-            for (c = 0; c < r0; ++c) hrow[c] += s * grow[c];
-          }
+        for (i = NU; i < NUP; ++i) { Btp[m][i] = 0.0; Sp[m][i] = 0.0; }
+      }
+      for (c = 0; c < cols; ++c) {
+        double h[NUP] = {0};
+        const double* yc = Yn + c * NXP;
+        for (m = 0; m < NX; ++m)
+          for (i = 0; i < NUP; ++i) h[i] += Btp[m][i] * yc[m];
+        if (c < r0) {
+          const double* gc = GC(kk, c);
+          for (m = 0; m < NX; ++m)
+            for (i = 0; i < NUP; ++i) h[i] += Sp[m][i] * gc[m];
         }
-        for (j = 0; j < nu; ++j) {
+        for (i = 0; i < NU; ++i) H[(r0 + i) * NCOL + c] = h[i];
+      }
+      for (i = 0; i < NU; ++i) {
+        double* hrow = H + (r0 + i) * NCOL;
+        for (j = 0; j < NU; ++j) {
           double s = 0.0;
-          for (m = 0; m < nr; ++m) s += CM(Ju, m, i, nr) * CM(Ju, m, j, nr);
+          for (m = 0; m < NR; ++m) s += CM(Ju, m, i, NR) * CM(Ju, m, j, NR);
           hrow[r0 + j] += s;
         }
         /* gradient of block k: B' lam_k + Ju' rho_{k-1} */
         {
           double s = 0.0;
-          for (m = 0; m < nx; ++m) s += CM(B, m, i, nx) * lamn[m];
-          for (m = 0; m < nr; ++m) s += CM(Ju, m, i, nr) * rho[kk * nr + m];
+          for (m = 0; m < NX; ++m) s += CM(B, m, i, NX) * lamn[m];
+          for (m = 0; m < NR; ++m) s += CM(Ju, m, i, NR) * rho[kk * NR + m];
           g[r0 + i] = s;
         }
       }
     } else {
-      for (i = 0; i < nx; ++i) {
-        for (c = 0; c < nx; ++c) H[i * ncol + c] = Yn[i * ncol + c];
+      for (i = 0; i < NX; ++i) {
+        for (c = 0; c < NX; ++c) H[i * NCOL + c] = Yn[c * NXP + i];
         g[i] = lamn[i];
       }
     }
@@ -266,87 +314,87 @@ int roboat_prepare(const rb_int* d, const double* X, const double* U, const doub
   }
   /* input-rate residual W (u_k - u_{k-1}), u_{-1} = UP */
   if (Wdu) {
-    for (k = 0; k < N; ++k) {
-      const rb_int rk = nx + k * nu;
-      for (i = 0; i < nu; ++i) {
+    for (k = 0; k < N_; ++k) {
+      const rb_int rk = NX + k * NU;
+      for (i = 0; i < NU; ++i) {
         const double w2 = Wdu[i] * Wdu[i];
-        const double prev = (k == 0) ? UP[i] : U[(k - 1) * nu + i];
-        const double dbar = Wdu[i] * (U[k * nu + i] - prev);
-        H[(rk + i) * ncol + rk + i] += w2;
+        const double prev = (k == 0) ? UP[i] : U[(k - 1) * NU + i];
+        const double dbar = Wdu[i] * (U[k * NU + i] - prev);
+        H[(rk + i) * NCOL + rk + i] += w2;
         g[rk + i] += Wdu[i] * dbar;
         if (k > 0) {
-          const rb_int rp = rk - nu;
-          H[(rp + i) * ncol + rp + i] += w2;
-          H[(rk + i) * ncol + rp + i] -= w2;
+          const rb_int rp = rk - NU;
+          H[(rp + i) * NCOL + rp + i] += w2;
+          H[(rk + i) * NCOL + rp + i] -= w2;
           g[rp + i] -= Wdu[i] * dbar;
         }
       }
     }
   }
   /* symmetrise from the lower triangle */
-  for (i = 0; i < ncol; ++i)
-    for (j = i + 1; j < ncol; ++j) H[i * ncol + j] = H[j * ncol + i];
+  for (i = 0; i < NCOL; ++i)
+    for (j = i + 1; j < NCOL; ++j) H[i * NCOL + j] = H[j * NCOL + i];
   return 0;
 }
 
-/* Decision-space blocks: off = nx - nfree. Hd (nw, nw), gd (nw), Fx (nw, nx), JNTd (nw, nrN). */
+/* Decision-space blocks: Hd (nw, nw), gd (nw), Fx (nw, nx), JNTd (nw, nrN). */
 void roboat_decision_blocks(const rb_int* d, const double* H, const double* g, const double* JNG,
                             double* Hd, double* gd, double* Fx, double* JNTd) {
-  const rb_int nx = d[0], nu = d[1], N = d[2], nrN = d[5], nfree = d[8];
-  const rb_int ncol = nx + N * nu, off = nx - nfree, nw = ncol - off;
   rb_int i, j;
-  for (i = 0; i < nw; ++i) {
-    for (j = 0; j < nw; ++j) Hd[i * nw + j] = H[(off + i) * ncol + off + j];
-    gd[i] = g[off + i];
-    if (off) for (j = 0; j < nx; ++j) Fx[i * nx + j] = H[(off + i) * ncol + j];
-    for (j = 0; j < nrN; ++j) JNTd[i * nrN + j] = JNG[j * ncol + off + i];
+  (void)d;
+  for (i = 0; i < NW; ++i) {
+    memcpy(Hd + i * NW, H + (OFF + i) * NCOL + OFF, sizeof(double) * NW);
+    gd[i] = g[OFF + i];
+    if (OFF) for (j = 0; j < NX; ++j) Fx[i * NX + j] = H[(OFF + i) * NCOL + j];
+    for (j = 0; j < NRN; ++j) JNTd[i * NRN + j] = JNG[j * NCOL + OFF + i];
   }
 }
 
 /* Cholesky of the m x m SPD matrix A (row-major, in place, lower). 0 on success. */
 static int rb_chol(rb_int m, double* A) {
-  rb_int i, j, k;
+  rb_int i, j;
   for (j = 0; j < m; ++j) {
-    double s = A[j * m + j];
-    for (k = 0; k < j; ++k) s -= A[j * m + k] * A[j * m + k];
+    double* aj = A + j * m;
+    double s = aj[j] - rb_dot(j, aj, aj);
     if (!(s > 1e-300)) return 1;
     s = sqrt(s);
-    A[j * m + j] = s;
-    for (i = j + 1; i < m; ++i) {
-      double t = A[i * m + j];
-      for (k = 0; k < j; ++k) t -= A[i * m + k] * A[j * m + k];
-      A[i * m + j] = t / s;
+    aj[j] = s;
+    {
+      const double inv = 1.0 / s;
+      for (i = j + 1; i < m; ++i) {
+        double* ai = A + i * m;
+        ai[j] = (ai[j] - rb_dot(j, ai, aj)) * inv;
+      }
     }
   }
   return 0;
 }
 
+/* Solve L L' x = b in place (L lower, row-major). */
 static void rb_chol_solve(rb_int m, const double* L, double* b) {
   rb_int i, k;
-  for (i = 0; i < m; ++i) {
-    double t = b[i];
-    for (k = 0; k < i; ++k) t -= L[i * m + k] * b[k];
-    b[i] = t / L[i * m + i];
-  }
+  for (i = 0; i < m; ++i) b[i] = (b[i] - rb_dot(i, L + i * m, b)) / L[i * m + i];
   for (i = m - 1; i >= 0; --i) {
-    double t = b[i];
-    for (k = i + 1; k < m; ++k) t -= L[k * m + i] * b[k];
-    b[i] = t / L[i * m + i];
+    const double* li = L + i * m;
+    const double t = b[i] / li[i];
+    b[i] = t;
+    for (k = 0; k < i; ++k) b[k] -= li[k] * t;
   }
 }
 
 /* Box-constrained convex QP: min 1/2 w'Hw + f'w, lb <= w <= ub (primal active set from a
  * feasible start, warm-started by act: -1 at lower, +1 at upper, 0 free). Returns the
  * number of iterations (>= 1), or -1 (iteration limit), -2 (H not positive definite),
- * -3 (infeasible bounds). work: n*n + 2n doubles, iwork: n ints. */
+ * -3 (infeasible bounds). work: n*n + 2n doubles, iwork: 2n ints. Lpre/frpre/nfpre: the
+ * factor of the free block of the starting active set (or NULL). */
 int roboat_boxqp(rb_int n, const double* H, const double* f, const double* lb, const double* ub,
                  double* w, int* act, double* work, int* iwork, const double* Lpre,
                  const int* frpre, int nfpre) {
   double* L = work;
   double* rhs = L + n * n;
-  double* gr = rhs + n;
   int* fr = iwork;
-  rb_int i, j, it, nf, maxit = 4 * n + 20;
+  int* ac = iwork + n;
+  rb_int i, j, it, nf, na, maxit = 4 * n + 20;
   double scale = 1.0, tol;
   for (i = 0; i < n; ++i) {
     if (!(lb[i] <= ub[i])) return -3;
@@ -362,17 +410,22 @@ int roboat_boxqp(rb_int n, const double* H, const double* f, const double* lb, c
   tol = 1e-10 * scale;
   for (it = 1; it <= maxit; ++it) {
     nf = 0;
-    for (i = 0; i < n; ++i) if (act[i] == 0) fr[nf++] = (int)i;
+    na = 0;
+    for (i = 0; i < n; ++i) {
+      if (act[i] == 0) fr[nf++] = (int)i;
+      else ac[na++] = (int)i;
+    }
     if (nf > 0) {
-      /* Newton point of the free variables with the active ones fixed */
-      /* the factor of the free block computed at preparation, if the free set is that one */
+      /* Newton point of the free variables with the active ones fixed; the factor of the
+       * free block computed at preparation is used if the free set is that one */
       int reuse = (it == 1 && Lpre && nfpre == nf);
       for (i = 0; reuse && i < nf; ++i) if (frpre[i] != fr[i]) reuse = 0;
       for (i = 0; i < nf; ++i) {
+        const double* hi = H + fr[i] * n;
         double t = -f[fr[i]];
-        for (j = 0; j < n; ++j) if (act[j] != 0) t -= H[fr[i] * n + j] * w[j];
+        for (j = 0; j < na; ++j) t -= hi[ac[j]] * w[ac[j]];
         rhs[i] = t;
-        if (!reuse) for (j = 0; j < nf; ++j) L[i * nf + j] = H[fr[i] * n + fr[j]];
+        if (!reuse) for (j = 0; j < nf; ++j) L[i * nf + j] = hi[fr[j]];
       }
       if (reuse) {
         rb_chol_solve(nf, Lpre, rhs);
@@ -407,14 +460,14 @@ int roboat_boxqp(rb_int n, const double* H, const double* f, const double* lb, c
     {
       rb_int worst = -1;
       double viol = 0.0;
-      for (i = 0; i < n; ++i) {
-        if (act[i] == 0 || lb[i] == ub[i]) continue;
-        double t = f[i];
-        for (j = 0; j < n; ++j) t += H[i * n + j] * w[j];
-        gr[i] = t;
+      for (j = 0; j < na; ++j) {
+        const rb_int a = ac[j];
+        double t, v;
+        if (lb[a] == ub[a]) continue;
+        t = f[a] + rb_dot(n, H + a * n, w);
         /* at lower: optimal if gradient >= 0; at upper: if gradient <= 0 */
-        const double v = act[i] < 0 ? -t : t;
-        if (v > tol && v > viol) { viol = v; worst = i; }
+        v = act[a] < 0 ? -t : t;
+        if (v > tol && v > viol) { viol = v; worst = a; }
       }
       if (worst < 0) return (int)it;
       if (it == maxit) break;
@@ -425,11 +478,31 @@ int roboat_boxqp(rb_int n, const double* H, const double* f, const double* lb, c
   for (i = 0; i < n; ++i) {
     double t;
     if (lb[i] == ub[i]) continue;
-    t = f[i];
-    for (j = 0; j < n; ++j) t += H[i * n + j] * w[j];
+    t = f[i] + rb_dot(n, H + i * n, w);
     if (act[i] == 0 ? fabs(t) > 1e-6 * scale : (act[i] < 0 ? -t : t) > 1e-6 * scale) return -1;
   }
   return (int)maxit;
+}
+
+#define GCOL(G, k, c) ((G) + ((k) * NCOL + (c)) * NXP)
+
+/* x (NXP) = gx_k + G_k[:, off:] dw (+ G_k[:, :nx] dx0): the state correction at stage k */
+static void rb_state_step(const double* G, const double* gx, rb_int k, const double* dw,
+                          const double* dx0, double* x) {
+  rb_int c, i;
+  const rb_int cols = NX + k * NU; /* later columns of G_k are zero */
+  for (i = 0; i < NXP; ++i) x[i] = i < NX ? gx[k * NX + i] : 0.0;
+  for (c = OFF; c < cols; ++c) {
+    const double* gc = GCOL(G, k, c);
+    const double s = dw[c - OFF];
+    for (i = 0; i < NXP; ++i) x[i] += gc[i] * s;
+  }
+  if (dx0)
+    for (c = 0; c < NX; ++c) {
+      const double* gc = GCOL(G, k, c);
+      const double s = dx0[c];
+      for (i = 0; i < NXP; ++i) x[i] += gc[i] * s;
+    }
 }
 
 /* The feedback phase on the native path: gradient update, box QP, newest state.
@@ -440,40 +513,26 @@ int roboat_feedback(const rb_int* d, const double* X, const double* P, const dou
                     const double* G, const double* gx, double* dw, int* act, double* dxN,
                     double* work, int* iwork, const double* Lpre, const int* frpre,
                     const int* nfpre) {
-  const rb_int nx = d[0], nu = d[1], N = d[2], np = d[3], nrN = d[5], nfree = d[8];
-  const rb_int ncol = nx + N * nu, off = nx - nfree, nw = ncol - off;
   double* gv = work;
-  double* rn = gv + nw;
-  double* qw = rn + nrN;
+  double* rn = gv + NW;
+  double* qw = rn + NRN;
   rb_int i, j;
-  for (i = 0; i < nw; ++i) gv[i] = gd[i];
+  for (i = 0; i < NW; ++i) gv[i] = gd[i];
   if (dx0)
-    for (i = 0; i < nw; ++i) {
-      double t = 0.0;
-      for (j = 0; j < nx; ++j) t += Fx[i * nx + j] * dx0[j];
-      gv[i] += t;
-    }
+    for (i = 0; i < NW; ++i) gv[i] += rb_dot(NX, Fx + i * NX, dx0);
   if (use_term) {
-    if (roboat_term(d, X + N * nx, P + N * np, rn, qw)) return -10;
-    for (j = 0; j < nrN; ++j) rn[j] -= rNold[j];
-    for (i = 0; i < nw; ++i) {
-      double t = 0.0;
-      for (j = 0; j < nrN; ++j) t += JNTd[i * nrN + j] * rn[j];
-      gv[i] += t;
-    }
+    if (roboat_term(d, X + N_ * NX, P + N_ * NP, rn, qw)) return -10;
+    for (j = 0; j < NRN; ++j) rn[j] -= rNold[j];
+    for (i = 0; i < NW; ++i) gv[i] += rb_dot(NRN, JNTd + i * NRN, rn);
   }
-  for (i = 0; i < nw; ++i) dw[i] = 0.0;
+  for (i = 0; i < NW; ++i) dw[i] = 0.0;
   {
-    int rc = roboat_boxqp(nw, Hd, gv, lb, ub, dw, act, qw, iwork, Lpre, frpre, nfpre ? *nfpre : -1);
+    double x[NXP];
+    int rc = roboat_boxqp(NW, Hd, gv, lb, ub, dw, act, qw, iwork, Lpre, frpre, nfpre ? *nfpre : -1);
     if (rc < 0) return rc;
-    for (i = 0; i < nw; ++i) if (!(dw[i] == dw[i]) || dw[i] > 1e300 || dw[i] < -1e300) return -4;
-    for (i = 0; i < nx; ++i) {
-      const double* grow = G + (N * nx + i) * ncol;
-      double t = gx[N * nx + i];
-      for (j = 0; j < nw; ++j) t += grow[off + j] * dw[j];
-      if (dx0) for (j = 0; j < nx; ++j) t += grow[j] * dx0[j];
-      dxN[i] = t;
-    }
+    for (i = 0; i < NW; ++i) if (!(dw[i] == dw[i]) || dw[i] > 1e300 || dw[i] < -1e300) return -4;
+    rb_state_step(G, gx, N_, dw, dx0, x);
+    for (i = 0; i < NX; ++i) dxN[i] = x[i];
     return rc;
   }
 }
@@ -482,21 +541,21 @@ int roboat_feedback(const rb_int* d, const double* X, const double* P, const dou
 /* One shooting interval: xn = F(x, u, p). work: roboat_work_size doubles. */
 int roboat_dyn(const rb_int* d, const double* x, const double* u, const double* p, double* xn,
                double* work) {
-  const rb_int nx = d[0], nu = d[1], nr = d[4];
   double* o = work;
-  double* cw = work + nx + nx * nx + nx * nu + nr + nr * nx + nr * nu;
+  double* cw = work + RB_PER;
   const double* arg[3] = {x, u, p};
-  double* res[6] = {xn, o, o + nx * nx, o + nx * nx + nx * nu, o + nx * nx + nx * nu + nr,
-                    o + nx * nx + nx * nu + nr + nr * nx};
+  double* res[6] = {xn, o, o + NX * NX, o + NX * NX + NX * NU, o + NX * NX + NX * NU + NR,
+                    o + NX * NX + NX * NU + NR + NR * NX};
+  (void)d;
   return rb_stage(arg, res, rb_iw(cw), cw, 0);
 }
 
 /* Terminal residual only: r = rN(x, p). */
 int roboat_term(const rb_int* d, const double* x, const double* p, double* r, double* work) {
-  const rb_int nx = d[0], nrN = d[5];
-  double* cw = work + nrN * nx + 8;
+  double* cw = work + NRN * NX + 8;
   const double* arg[2] = {x, p};
   double* res[2] = {r, work};
+  (void)d;
   return rb_term(arg, res, rb_iw(cw), cw, 0);
 }
 
@@ -509,32 +568,27 @@ int roboat_term(const rb_int* d, const double* x, const double* p, double* r, do
 int roboat_shift(const rb_int* d, double* X, double* U, double* P, const double* G,
                  const double* gx, const double* dw, const double* dx0, int has_pending,
                  int do_shift, int* act, const double* xlast, double* work) {
-  const rb_int nx = d[0], nu = d[1], N = d[2], np = d[3], nfree = d[8];
-  const rb_int ncol = nx + N * nu, off = nx - nfree, nw = ncol - off;
-  rb_int k, i, j;
+  rb_int k, i;
   if (has_pending) {
-    for (k = 0; k < N; ++k)
-      for (i = 0; i < nx; ++i) {
-        const double* grow = G + (k * nx + i) * ncol;
-        double t = gx[k * nx + i];
-        for (j = 0; j < nw; ++j) t += grow[off + j] * dw[j];
-        if (dx0) for (j = 0; j < nx; ++j) t += grow[j] * dx0[j];
-        X[k * nx + i] += t;
-      }
-    for (k = 1; k < N; ++k)
-      for (i = 0; i < nu; ++i) U[k * nu + i] += dw[nfree + k * nu + i];
+    double x[NXP];
+    for (k = 0; k < N_; ++k) {
+      rb_state_step(G, gx, k, dw, dx0, x);
+      for (i = 0; i < NX; ++i) X[k * NX + i] += x[i];
+    }
+    for (k = 1; k < N_; ++k)
+      for (i = 0; i < NU; ++i) U[k * NU + i] += dw[NFREE + k * NU + i];
   }
   if (!do_shift) return 0;
-  memmove(X, X + nx, sizeof(double) * N * nx);
-  if (nu) memmove(U, U + nu, sizeof(double) * (N - 1) * nu);
-  memmove(P, P + np, sizeof(double) * N * np);
-  if (nu && act) {
-    memmove(act + nfree, act + nfree + nu, sizeof(int) * (N - 1) * nu);
+  memmove(X, X + NX, sizeof(double) * N_ * NX);
+  if (NU) memmove(U, U + NU, sizeof(double) * (N_ - 1) * NU);
+  memmove(P, P + NP, sizeof(double) * N_ * NP);
+  if (NU && act) {
+    memmove(act + NFREE, act + NFREE + NU, sizeof(int) * (N_ - 1) * NU);
   }
   if (xlast) {
-    for (i = 0; i < nx; ++i) X[N * nx + i] = xlast[i];
+    for (i = 0; i < NX; ++i) X[N_ * NX + i] = xlast[i];
   } else {
-    return roboat_dyn(d, X + (N - 1) * nx, U + (N - 1) * nu, P + (N - 1) * np, X + N * nx, work);
+    return roboat_dyn(d, X + (N_ - 1) * NX, U + (N_ - 1) * NU, P + (N_ - 1) * NP, X + N_ * NX, work);
   }
   return 0;
 }
@@ -542,13 +596,13 @@ int roboat_shift(const rb_int* d, double* X, double* U, double* P, const double*
 /* QP bounds of the decision variables from the box bounds and the iterate. */
 void roboat_bounds(const rb_int* d, const double* X, const double* U, const double* lbx0,
                    const double* ubx0, const double* lbu, const double* ubu, double* lb, double* ub) {
-  const rb_int nx = d[0], nu = d[1], N = d[2], nfree = d[8];
   rb_int k, i;
-  for (i = 0; i < nfree; ++i) { lb[i] = lbx0[i] - X[i]; ub[i] = ubx0[i] - X[i]; }
-  for (k = 0; k < N; ++k)
-    for (i = 0; i < nu; ++i) {
-      lb[nfree + k * nu + i] = lbu[i] - U[k * nu + i];
-      ub[nfree + k * nu + i] = ubu[i] - U[k * nu + i];
+  (void)d;
+  for (i = 0; i < NFREE; ++i) { lb[i] = lbx0[i] - X[i]; ub[i] = ubx0[i] - X[i]; }
+  for (k = 0; k < N_; ++k)
+    for (i = 0; i < NU; ++i) {
+      lb[NFREE + k * NU + i] = lbu[i] - U[k * NU + i];
+      ub[NFREE + k * NU + i] = ubu[i] - U[k * NU + i];
     }
 }
 
@@ -560,8 +614,6 @@ int roboat_prepare_full(const rb_int* d, const double* X, const double* U, const
                         const double* lbx0, const double* ubx0, const double* lbu,
                         const double* ubu, double* lb, double* ub, int* act, double* Lpre,
                         int* frpre, int* nfpre) {
-  const rb_int nx = d[0], nu = d[1], N = d[2], nfree = d[8];
-  const rb_int nw = nfree + N * nu;
   rb_int i, j;
   int nf = 0;
   int rc = roboat_prepare(d, X, U, P, P0, UP, Wdu, H, g, JNG, rNout, G, gx, work);
@@ -569,14 +621,17 @@ int roboat_prepare_full(const rb_int* d, const double* X, const double* U, const
   roboat_decision_blocks(d, H, g, JNG, Hd, gd, Fx, JNTd);
   roboat_bounds(d, X, U, lbx0, ubx0, lbu, ubu, lb, ub);
   /* factor the free block of the warm-start active set now, off the latency path */
-  for (i = 0; i < nw; ++i) {
+  for (i = 0; i < NW; ++i) {
     if (lb[i] == ub[i]) act[i] = -1;
     if (act[i] == 0) frpre[nf++] = (int)i;
   }
-  for (i = 0; i < nf; ++i)
-    for (j = 0; j < nf; ++j) Lpre[i * nf + j] = Hd[frpre[i] * nw + frpre[j]];
+  if (nf == NW) {
+    memcpy(Lpre, Hd, sizeof(double) * NW * NW);
+  } else {
+    for (i = 0; i < nf; ++i)
+      for (j = 0; j < nf; ++j) Lpre[i * nf + j] = Hd[frpre[i] * NW + frpre[j]];
+  }
   *nfpre = rb_chol(nf, Lpre) ? -1 : nf;
-  (void)nx;
   return 0;
 }
 
@@ -586,16 +641,15 @@ int roboat_prepare_full(const rb_int* d, const double* X, const double* U, const
 int roboat_mhe_shift(const rb_int* d, double* X, double* U, double* P, double* P0,
                      const double* G, const double* gx, const double* dw, int has_pending,
                      int* act, rb_int c0, double* zeros_u, double* xlast, double* work) {
-  const rb_int nx = d[0], N = d[2], np = d[3];
   rb_int i;
   int rc = roboat_shift(d, X, U, P, G, gx, dw, 0, has_pending, 0, act, 0, work);
   if (rc) return rc;
-  for (i = 0; i < nx; ++i) P0[i] = X[nx + i];
-  rc = roboat_dyn(d, X + N * nx, zeros_u, P + N * np, xlast, work);
+  for (i = 0; i < NX; ++i) P0[i] = X[NX + i];
+  rc = roboat_dyn(d, X + N_ * NX, zeros_u, P + N_ * NP, xlast, work);
   if (rc) return rc;
   rc = roboat_shift(d, X, U, P, G, gx, dw, 0, 0, 1, act, xlast, work);
   if (rc) return rc;
-  for (i = 0; i < d[1]; ++i) U[(N - 1) * d[1] + i] = 0.0;
-  for (i = c0; i < np; ++i) P[N * np + i] = 0.0;
+  for (i = 0; i < NU; ++i) U[(N_ - 1) * NU + i] = 0.0;
+  for (i = c0; i < NP; ++i) P[N_ * NP + i] = 0.0;
   return 0;
 }
