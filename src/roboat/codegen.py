@@ -27,7 +27,9 @@ import numpy as np
 __all__ = ["cache_dir", "NativeKernel", "KernelUnavailable"]
 
 _FLAGS = ("-O3", "-fopenmp-simd", "-fPIC", "-shared")  # -O3 measured ~20 % faster than -O2 here
-_KERNEL = Path(__file__).with_name("csrc") / "rti_kernel.c"
+_CSRC = Path(__file__).with_name("csrc")
+_KERNEL = _CSRC / "rti_kernel.c"
+_HEADER = _CSRC / "rb_ocp.h"
 _warned = False
 
 
@@ -62,7 +64,7 @@ def _build(functions: list[ca.Function], has_init: bool, tag: str,
     cc = _compiler()
     if cc is None:
         raise KernelUnavailable("no C compiler found")
-    kernel_src = _KERNEL.read_text()
+    kernel_src = _KERNEL.read_text().replace("/* RB_OCP_H_TEXT */", _HEADER.read_text())
     defines = "".join(f"#define RB_D{i} {int(v)}\n" for i, v in enumerate(dims))
     blob = ("".join(f.serialize() for f in functions) + kernel_src + defines + "|".join(_FLAGS)
             + ca.__version__)
@@ -90,6 +92,45 @@ def _build(functions: list[ca.Function], has_init: bool, tag: str,
         err = getattr(exc, "stderr", b"") or b""
         raise KernelUnavailable(f"compiling the RTI kernel failed: {exc} {err.decode(errors='replace')[:300]}") from exc
     return so
+
+
+def build_plain(source: Path, tag: str) -> Path:
+    """Compile one hand-written C file of ``csrc/`` (with ``rb_ocp.h``) into a cached
+    shared library; raises :class:`KernelUnavailable` when that is not possible."""
+    cc = _compiler()
+    if cc is None:
+        raise KernelUnavailable("no C compiler found")
+    src_text = source.read_text().replace('#include "rb_ocp.h"', _HEADER.read_text())
+    key = hashlib.sha256((src_text + "|".join(_FLAGS) + sys.platform).encode()).hexdigest()[:20]
+    d = cache_dir()
+    so = d / f"roboat_{tag}_{key}.so"
+    if so.exists():
+        return so
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=d) as tmp:
+            src = Path(tmp) / source.name
+            src.write_text(src_text)
+            out = Path(tmp) / so.name
+            subprocess.run([cc, *_FLAGS, str(src), "-o", str(out), "-lm"], check=True,
+                           capture_output=True, timeout=300)
+            os.replace(out, so)
+    except (OSError, subprocess.SubprocessError) as exc:
+        err = getattr(exc, "stderr", b"") or b""
+        raise KernelUnavailable(f"compiling {source.name} failed: {exc} {err.decode(errors='replace')[:300]}") from exc
+    return so
+
+
+class OcpContext(ctypes.Structure):
+    """``rb_ocp`` of ``csrc/rb_ocp.h``: the buffers of one compiled OCP, one pointer."""
+
+    _fields_ = ([(n, ctypes.c_longlong) for n in ("nx", "nu", "N", "np", "nfree", "nw")]
+                + [(n, ctypes.c_void_p) for n in (
+                    "dims", "X", "U", "P", "P0", "UP", "Wdu", "H", "g", "JNG", "rN", "G", "gx",
+                    "work", "Hd", "gd", "Fx", "JNTd", "lbx0", "ubx0", "lbu", "ubu", "lb", "ub",
+                    "act", "Lpre", "frpre", "nfpre", "dx0", "dw", "dxN", "fwork", "iwork",
+                    "xlast", "zero_u")]
+                + [(n, ctypes.c_longlong) for n in ("pending", "status", "n_failures")])
 
 
 class NativeKernel:
@@ -233,6 +274,30 @@ class NativeKernel:
         self._row_x = self.X.strides[0]
         self._row_p = self.P.strides[0]
         self._row_u = self._U.strides[0]
+        # the one-pointer phases (rb_ocp.h)
+        c = OcpContext()
+        c.nx, c.nu, c.N, c.np, c.nfree, c.nw = nx, nu, N, n_p, nfree, nw
+        for name, arr in (("dims", self._dims), ("X", self.X), ("U", self._U), ("P", self.P),
+                          ("P0", self.P0), ("UP", self.UP), ("Wdu", self._wdu), ("H", self.H),
+                          ("g", self.g), ("JNG", self.JNG), ("rN", self.rN), ("G", self.G),
+                          ("gx", self.gx), ("work", self._work), ("Hd", self.Hd), ("gd", self.gd),
+                          ("Fx", self.Fx), ("JNTd", self.JNTd), ("lbx0", self.lbx0),
+                          ("ubx0", self.ubx0), ("lbu", self.lbu), ("ubu", self.ubu),
+                          ("lb", self.lb), ("ub", self.ub), ("act", self.act),
+                          ("Lpre", self._Lpre), ("frpre", self._frpre), ("nfpre", self._nfpre),
+                          ("dx0", self.dx0), ("dw", self.dw), ("dxN", self.dxN),
+                          ("fwork", self._fwork), ("iwork", self._iwork), ("xlast", self._xlast),
+                          ("zero_u", self._zero_u)):
+            setattr(c, name, None if arr is None else ptr(arr))
+        self.ctx = c
+        self.ctx_ptr = ctypes.addressof(c)
+        self.fn_addr: dict[str, int] = {}
+        for name in ("prepare", "feedback", "shift", "mhe_shift"):
+            f = getattr(lib, f"roboat_ocp_{name}")
+            f.restype = ctypes.c_int
+            f.argtypes = [vp, ctypes.c_int, ctypes.c_int]
+            self.fn_addr[name] = ctypes.cast(f, vp).value or 0
+        self._ocp_feedback = lib.roboat_ocp_feedback
 
     def apply_and_shift(self, pending: bool, fixed_x0: bool, shift: bool,
                         x_last: np.ndarray | None = None) -> None:

@@ -14,9 +14,11 @@ from collections.abc import Sequence
 import numpy as np
 
 from .allocation import Allocator
+from .codegen import KernelUnavailable, warn_fallback
 from .dynamics import ParameterSet
 from .fdi import ThrusterMonitor
 from .mhe import NMHE, PAPER_SIGMA
+from .native_step import DONE, PY_ESTIMATE, PY_START, PY_TAU, NativeStep
 from .nmpc import NMPC, Weights
 from .platform import Platform
 from .reference import Reference
@@ -115,6 +117,10 @@ class LBNMPC:
     compiled : bool
         Native preparation kernels (generated C, compiled once and cached); False uses
         the CasADi virtual machine (same results, slower).
+    native_sample : bool
+        With ``compiled``: run the common case of a whole sample (feedback and
+        preparation) as one native call each (:mod:`roboat.native_step`); every other
+        case, and ``False``, runs the same steps in Python (same results).
     """
 
     def __init__(self, platform: Platform, reference: Reference, *, dt: float = 0.2,
@@ -129,7 +135,8 @@ class LBNMPC:
                  alpha_arrival_var: Sequence[float] | float | None = None,
                  compiled: bool = True, mhe_horizon: int | None = None,
                  estimate_current: bool = False, current_arrival_var: float = 1e-4,
-                 detect_failures: bool = True, param_filter: float = 0.0):
+                 detect_failures: bool = True, param_filter: float = 0.0,
+                 native_sample: bool = True):
         if not isinstance(platform, Platform):
             raise TypeError(f"platform must be a roboat Platform (got {type(platform).__name__})")
         if not hasattr(reference, "sample"):
@@ -182,10 +189,18 @@ class LBNMPC:
         self._started = False
         self._t_next = 0.0
         self._t_planned: float | None = None
-        self._tau_applied = np.zeros(3)
-        self.solver_failures = 0
+        self._tau_applied_py = np.zeros(3)
+        self._solver_failures = 0
         self.last: Command | None = None
-        self._prep_times = {"mhe_prepare": 0.0, "nmpc_prepare": 0.0}
+        self._prep_times = {"mhe_prepare": 0.0, "nmpc_prepare": 0.0, "prepare": 0.0}
+        self._fast: NativeStep | None = None
+        if compiled and native_sample:
+            try:
+                self._fast = NativeStep(self)
+            except KernelUnavailable as exc:
+                if self.mhe.solver.backend == "compiled" and self.mpc.solver.backend == "compiled" \
+                        and not self.mpc.solver._ns:
+                    warn_fallback(f"native LB-NMPC sample unavailable ({exc})")
 
     @property
     def dropped_measurements(self) -> int:
@@ -243,6 +258,52 @@ class LBNMPC:
         y = np.asarray(y, dtype=float).reshape(-1)
         if y.shape[0] < 4:
             raise ValueError(f"measurement y must have at least 4 entries [E, N, psi, r] (got {y.shape[0]})")
+        fast = self._fast
+        stage = PY_START
+        if fast is not None and self._started and self._fast_ready():
+            stage = fast.feedback(y)
+            if stage == DONE:
+                return self._fast_command(t, t0)
+            self._fast_pull(stage)
+        tm = fast.times if stage > PY_START else None  # type: ignore[union-attr]
+        if stage == PY_START:
+            x_hat, p_hat = self._estimate(t, y)
+            t1 = time.perf_counter()
+            t_mhe = t1 - t0
+        else:
+            x_hat, p_hat = fast.x_hat.copy(), fast.p_hat.copy()  # type: ignore[union-attr]
+            t_mhe, t1 = float(tm[0]), time.perf_counter()  # type: ignore[index]
+        if stage <= PY_ESTIMATE:
+            if not all(map(math.isfinite, x_hat.tolist() + p_hat.tolist())):
+                x_hat, p_hat = self._recover_estimator(t, y)
+            if abs(x_hat[3]) > _VMAX or abs(x_hat[4]) > _VMAX or abs(x_hat[5]) > _VMAX:
+                x_hat = x_hat.copy()  # an implausible velocity estimate never reaches the NMPC
+                np.clip(x_hat[3:], -_VMAX, _VMAX, out=x_hat[3:])
+            tau = self._control(x_hat, p_hat)
+            t2 = time.perf_counter()
+            t_mpc = t2 - t1
+        else:  # (the native feedback clipped the velocity estimate)
+            tau = fast.tau.copy()  # type: ignore[union-attr]
+            t_mpc, t2 = float(tm[1]), time.perf_counter()  # type: ignore[index]
+        if not (math.isfinite(tau[0]) and math.isfinite(tau[1]) and math.isfinite(tau[2])):
+            self._solver_failures += 1
+            tau = np.zeros(3)
+            self._restart_mpc(t, x_hat, p_hat)
+        res = self.allocator.allocate(tau)
+        self._set_applied(res.tau, res.forces)
+        t3 = time.perf_counter()
+        timing = {
+            "mhe_feedback": t_mhe, "nmpc_feedback": t_mpc, "allocation": t3 - t2,
+            "feedback": t3 - t0, **self._prep_times,
+        }
+        self._t_next = t + self.dt
+        cmd = Command(forces=res.forces, tau=tau, alpha=p_hat, x_hat=x_hat, timing=timing,
+                      saturated=res.saturated)
+        self.last = cmd
+        return self._finish_timing(cmd, t0)
+
+    def _estimate(self, t: float, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Input-stream check (fault detection) and the NMHE's feedback, in Python."""
         if not self._started:
             self._start(t, y)
         tau_measured = None
@@ -263,12 +324,12 @@ class LBNMPC:
                         self.fail_thruster(idx)
                         self.detected_failures.append(idx)
         x_hat, p_hat = self.mhe.feedback(y[:4], tau_measured=tau_measured)
-        if not all(map(math.isfinite, x_hat.tolist() + p_hat.tolist())):
-            x_hat, p_hat = self._recover_estimator(t, y)
-        if abs(x_hat[3]) > _VMAX or abs(x_hat[4]) > _VMAX or abs(x_hat[5]) > _VMAX:
-            x_hat = x_hat.copy()  # an implausible velocity estimate never reaches the NMPC
-            np.clip(x_hat[3:], -_VMAX, _VMAX, out=x_hat[3:])
-        t1 = time.perf_counter()
+        if self._fast is not None:
+            self._fast.counters_from(self.mhe)
+        return x_hat, p_hat
+
+    def _control(self, x_hat: np.ndarray, p_hat: np.ndarray) -> np.ndarray:
+        """The NMPC's feedback, in Python."""
         fail_before = self.mpc.solver.n_failures
         if self._filt_gain < 1.0:
             if self._p_ctrl is None:
@@ -280,37 +341,103 @@ class LBNMPC:
             tau = self.mpc.feedback(x_hat, p_hat)
         if self.mpc.solver.n_failures != fail_before or self.mhe.solver.info.ok is False:
             # the QP failed: the shifted previous plan's first input is used
-            self.solver_failures += 1
-        if not (math.isfinite(tau[0]) and math.isfinite(tau[1]) and math.isfinite(tau[2])):
-            self.solver_failures += 1
-            tau = np.zeros(3)
-            self._restart_mpc(t, x_hat, p_hat)
-        t2 = time.perf_counter()
-        res = self.allocator.allocate(tau)
-        self._tau_applied = res.tau
-        self._f_prev = res.forces
-        t3 = time.perf_counter()
-        timing = {
-            "mhe_feedback": t1 - t0, "nmpc_feedback": t2 - t1, "allocation": t3 - t2,
-            "feedback": t3 - t0, **self._prep_times,
-        }
-        timing["mhe"] = timing["mhe_feedback"] + timing["mhe_prepare"]
-        timing["nmpc"] = timing["nmpc_feedback"] + timing["nmpc_prepare"]
-        timing["prepare"] = timing["mhe_prepare"] + timing["nmpc_prepare"]
-        timing["total"] = timing["feedback"] + timing["prepare"]
-        self._t_next = t + self.dt
-        cmd = Command(forces=res.forces, tau=tau, alpha=p_hat, x_hat=x_hat, timing=timing,
-                      saturated=res.saturated)
-        self.last = cmd
+            self._solver_failures += 1
+        return tau
+
+    def _finish_timing(self, cmd: Command, t0: float) -> Command:
+        tm = cmd.timing
+        tm["mhe"] = tm["mhe_feedback"] + tm["mhe_prepare"]
+        tm["nmpc"] = tm["nmpc_feedback"] + tm["nmpc_prepare"]
+        tm["feedback"] = time.perf_counter() - t0
+        tm["total"] = tm["feedback"] + tm["prepare"]
         return cmd
+
+    # ------------------------------------------------------------------ native sample
+    @property
+    def solver_failures(self) -> int:
+        """Samples in which a QP failed or a command was not finite."""
+        fast = self._fast
+        return self._solver_failures + (int(fast.s.solver_failures) if fast is not None else 0)
+
+    @property
+    def allocator(self) -> Allocator:
+        """Thrust allocation over the platform's working thrusters."""
+        return self._allocator
+
+    @allocator.setter
+    def allocator(self, alloc: Allocator) -> None:
+        self._allocator = alloc
+        if getattr(self, "_fast", None) is not None:
+            self._fast.set_allocator(alloc)
+
+    @property
+    def _tau_applied(self) -> np.ndarray:
+        """The generalised force achieved by the last command."""
+        fast = self._fast
+        return fast.tau_applied.copy() if fast is not None else self._tau_applied_py
+
+    def _set_applied(self, tau: np.ndarray, forces: np.ndarray) -> None:
+        self._tau_applied_py = tau
+        self._f_prev = forces
+        if self._fast is not None:
+            self._fast.tau_applied[:] = tau
+            self._fast.s.have_f_prev = 1
+
+    def _fast_ready(self) -> bool:
+        m, c = self.mhe.solver, self.mpc.solver
+        return (m._prepared and c._prepared and m._pending is None and c._pending is None
+                and self._filt_gain == 1.0)
+
+    def _fast_pull(self, stage: int) -> None:
+        """The native feedback stopped after some stages: bring Python's state level."""
+        fast = self._fast
+        assert fast is not None
+        if stage >= PY_ESTIMATE:
+            fast.counters_to(self.mhe)
+            self.mhe.solver._mark_fed_back(float(fast.times[0]))
+        if stage >= PY_TAU:
+            self.mpc.solver._mark_fed_back(float(fast.times[1]))
+
+    def _fast_command(self, t: float, t0: float) -> Command:
+        fast = self._fast
+        assert fast is not None
+        tm = fast.times
+        m, c = self.mhe.solver, self.mpc.solver
+        m._mark_fed_back(float(tm[0]))
+        c._mark_fed_back(float(tm[1]))
+        self.mhe.n_samples += 1
+        self.mhe._rejected_run = self.mhe._missing_run = 0
+        forces = fast.forces.copy()
+        self._f_prev = forces
+        self._t_next = t + self.dt
+        timing = {"mhe_feedback": float(tm[0]), "nmpc_feedback": float(tm[1]),
+                  "allocation": float(tm[2]), "feedback": 0.0, **self._prep_times}
+        cmd = Command(forces=forces, tau=fast.tau.copy(), alpha=fast.p_hat.copy(),
+                      x_hat=fast.x_hat.copy(), timing=timing, saturated=False)
+        self.last = cmd
+        return self._finish_timing(cmd, t0)
 
     def prepare(self) -> None:
         """Shift both horizons and linearise them for the next sample."""
         t0 = time.perf_counter()
+        advance = self._t_planned is not None and abs(self._t_next - self._t_planned - self.dt) < 1e-9
+        fast = self._fast
+        if advance and fast is not None and self._fast_ready_prepare():
+            # the usual case: one sample later, only the new end of the horizon is new
+            fast.xref_last[:] = self.reference.state(self._t_next + self.mpc.N * self.dt)
+            rc = fast.prepare()
+            if rc:
+                raise RuntimeError(f"RTI kernel failed in preparation (code {rc})")
+            tm = fast.times
+            self.mhe.solver._mark_prepared(float(tm[3]))
+            self.mpc.solver._mark_prepared(float(tm[4]))
+            self._t_planned = self._t_next
+            self._prep_times = {"mhe_prepare": float(tm[3]), "nmpc_prepare": float(tm[4]),
+                                "prepare": time.perf_counter() - t0}
+            return
         self.mhe.prepare(self._tau_applied)
         t1 = time.perf_counter()
-        if self._t_planned is not None and abs(self._t_next - self._t_planned - self.dt) < 1e-9:
-            # the usual case: one sample later, only the new end of the horizon is new
+        if advance:
             self.mpc.advance(self.reference.state(self._t_next + self.mpc.N * self.dt),
                              self._tau_applied)
         else:
@@ -318,7 +445,11 @@ class LBNMPC:
             self.mpc.prepare(xr, self._tau_applied)
         self._t_planned = self._t_next
         t2 = time.perf_counter()
-        self._prep_times = {"mhe_prepare": t1 - t0, "nmpc_prepare": t2 - t1}
+        self._prep_times = {"mhe_prepare": t1 - t0, "nmpc_prepare": t2 - t1, "prepare": t2 - t0}
+
+    def _fast_ready_prepare(self) -> bool:
+        m, c = self.mhe.solver, self.mpc.solver
+        return m._pending is None and c._pending is None and self._started
 
     def step(self, t: float, y: np.ndarray) -> Command:
         """:meth:`feedback` then :meth:`prepare` (one controller sample).
@@ -333,14 +464,13 @@ class LBNMPC:
         tm.update(self._prep_times)
         tm["mhe"] = tm["mhe_feedback"] + tm["mhe_prepare"]
         tm["nmpc"] = tm["nmpc_feedback"] + tm["nmpc_prepare"]
-        tm["prepare"] = tm["mhe_prepare"] + tm["nmpc_prepare"]
         tm["total"] = tm["feedback"] + tm["prepare"]
         return cmd
 
     # ------------------------------------------------------------------ internals
     def _recover_estimator(self, t: float, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The NMHE iterate became non-finite: restart it from the last good estimate."""
-        self.solver_failures += 1
+        self._solver_failures += 1
         last = self.last
         if last is not None and last.x_hat is not None and np.isfinite(last.x_hat).all():
             start = np.array([last.x_hat[0], last.x_hat[1], last.x_hat[2], last.x_hat[5]])

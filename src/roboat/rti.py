@@ -161,17 +161,50 @@ class RtiSolver:
         self._ubx0 = k.ubx0 if k else np.zeros(nx)
         self._lbu[:], self._ubu[:] = -_INF, _INF
         self._lbx0[:], self._ubx0[:] = -_INF, _INF
-        self._native_pending = False
         self.lbx = np.full(self._ns, -_INF)
         self.ubx = np.full(self._ns, _INF)
         self.info = QpInfo()
         self._prepared = False
         self._pending: tuple[np.ndarray, np.ndarray | None] | None = None
-        self.n_failures = 0
+        self._n_failures_py = 0
         self._q: dict[str, np.ndarray] = {}
         self._q_native: dict[str, np.ndarray] | None = None
         self._sense = np.zeros(self._nw, dtype=np.int32)
         self._A0 = np.zeros((0, self._nw))
+
+    @property
+    def _native_pending(self) -> bool:
+        """The native feedback's update of the iterate is still to be applied (kept in the
+        kernel's context, where the native sample orchestrator also sees it)."""
+        k = self._kernel
+        return bool(k.ctx.pending) if k is not None else False
+
+    @_native_pending.setter
+    def _native_pending(self, value: bool) -> None:
+        if self._kernel is not None:
+            self._kernel.ctx.pending = int(value)
+
+    @property
+    def n_failures(self) -> int:
+        """Failed QPs so far (the shifted previous iterate was kept)."""
+        k = self._kernel
+        return self._n_failures_py + (int(k.ctx.n_failures) if k is not None else 0)
+
+    def _mark_prepared(self, prepare_time: float) -> None:
+        """The native orchestrator prepared this problem (roboat.native_step)."""
+        if self._q_native is None:
+            self._q_native = self._qp_views()
+        self._q = self._q_native
+        self._prepared = True
+        self.info.prepare_time = prepare_time
+
+    def _mark_fed_back(self, feedback_time: float) -> None:
+        """The native orchestrator ran this problem's feedback."""
+        st = int(self._kernel.ctx.status)  # type: ignore[union-attr]
+        info = self.info
+        info.status, info.iterations, info.ok = st, max(st, 0), st >= 1
+        info.feedback_time = feedback_time
+        self._prepared = False
 
     # ------------------------------------------------------------------ data (fixed buffers)
     def _setter(name: str, doc: str):  # type: ignore[misc]
@@ -335,29 +368,20 @@ class RtiSolver:
         k = self._kernel
         assert k is not None
         ocp = self.ocp
-        N, nu, nf = ocp.N, ocp.nu, self._nfree
+        N = ocp.N
         if ocp.x0_fixed:
             if x0 is None:
                 raise ValueError(f"{ocp.name}: feedback needs x0 (the initial state)")
             np.subtract(x0, self._x[0], out=k.dx0)
         if p_last is not None and p_last is not self._p[N] and not np.shares_memory(p_last, self._p):
             self._p[N] = p_last
-        rc = k.feedback(ocp.x0_fixed, p_last is not None)
+        # solve; u_0 and x_N updated at once, the rest pending until the next shift; a
+        # failure keeps the iterate, forgets the warm start and is counted (in C)
+        rc = k._ocp_feedback(k.ctx_ptr, int(ocp.x0_fixed), int(p_last is not None))
         self._prepared = False
-        self.info.status = int(rc)
-        self.info.iterations = max(int(rc), 0)
-        ok = rc >= 1
-        self.info.ok = ok
-        if not ok:
-            self.n_failures += 1
-            self._native_pending = False
-            k.act[:] = 0
-        else:
-            self._native_pending = True  # the rest of the update waits for the next shift
-            if nu:
-                self._u[0] += k.dw[nf:nf + nu]
-            self._x[N] += k.dxN
-        self.info.feedback_time = time.perf_counter() - t0
+        info = self.info
+        info.status, info.iterations, info.ok = int(rc), max(int(rc), 0), rc >= 1
+        info.feedback_time = time.perf_counter() - t0
         return self.info
 
     def _apply_pending(self) -> None:
@@ -426,7 +450,7 @@ class RtiSolver:
         ok = flag == 1 and x is not None and bool(np.all(np.isfinite(x)))
         self.info.ok = ok
         if not ok:
-            self.n_failures += 1
+            self._n_failures_py += 1
             return None
         return x
 

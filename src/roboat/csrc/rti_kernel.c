@@ -16,6 +16,7 @@
  */
 #include <string.h>
 #include <math.h>
+/* RB_OCP_H_TEXT */
 
 typedef long long rb_int;
 
@@ -652,4 +653,57 @@ int roboat_mhe_shift(const rb_int* d, double* X, double* U, double* P, double* P
   for (i = 0; i < NU; ++i) U[(N_ - 1) * NU + i] = 0.0;
   for (i = c0; i < NP; ++i) P[N_ * NP + i] = 0.0;
   return 0;
+}
+
+/* ---------------------------------------------------------------- one-pointer phases
+ * (rb_ocp.h: the same buffers as the calls above, filled once by roboat.codegen) */
+
+/* Linearise, condense, bounds, factor: roboat_prepare_full. */
+int roboat_ocp_prepare(rb_ocp* o, int a, int b) {
+  (void)a; (void)b;
+  return roboat_prepare_full(o->dims, o->X, o->U, o->P, o->P0, o->UP, o->Wdu, o->H, o->g,
+                             o->JNG, o->rN, o->G, o->gx, o->work, o->Hd, o->gd, o->Fx,
+                             o->JNTd, o->lbx0, o->ubx0, o->lbu, o->ubu, o->lb, o->ub,
+                             o->act, o->Lpre, o->frpre, o->nfpre);
+}
+
+/* Feedback (dx0 already in o->dx0 when fixed_x0): solve the QP; on success u_0 and x_N
+ * are updated at once and the rest waits for the next shift (pending); on failure the
+ * iterate is kept, the warm start forgotten and the failure counted. Returns the QP
+ * status (>= 1 iterations, < 0 failure). */
+int roboat_ocp_feedback(rb_ocp* o, int fixed_x0, int use_term) {
+  rb_int i;
+  int rc = roboat_feedback(o->dims, o->X, o->P, fixed_x0 ? o->dx0 : 0, use_term, o->Hd,
+                           o->gd, o->Fx, o->JNTd, o->rN, o->lb, o->ub, o->G, o->gx, o->dw,
+                           o->act, o->dxN, o->fwork, o->iwork, o->Lpre, o->frpre, o->nfpre);
+  o->status = rc;
+  if (rc < 1) {
+    o->n_failures += 1;
+    o->pending = 0;
+    for (i = 0; i < NW; ++i) o->act[i] = 0;
+    return rc;
+  }
+  o->pending = 1;
+  for (i = 0; i < NU; ++i) o->U[i] += o->dw[NFREE + i];
+  for (i = 0; i < NX; ++i) o->X[N_ * NX + i] += o->dxN[i];
+  return rc;
+}
+
+/* Apply the pending update and (do_shift) move the horizon on, the new last state
+ * predicted by the model with the last input. */
+int roboat_ocp_shift(rb_ocp* o, int fixed_x0, int do_shift) {
+  int rc = roboat_shift(o->dims, o->X, o->U, o->P, o->G, o->gx, o->dw,
+                        fixed_x0 ? o->dx0 : 0, (int)o->pending, do_shift, o->act, 0, o->work);
+  o->pending = 0;
+  return rc;
+}
+
+/* Estimator shift (roboat_mhe_shift) clearing the new last stage's parameters from c0. */
+int roboat_ocp_mhe_shift(rb_ocp* o, int c0, int b) {
+  int rc;
+  (void)b;
+  rc = roboat_mhe_shift(o->dims, o->X, o->U, o->P, o->P0, o->G, o->gx, o->dw, (int)o->pending,
+                        o->act, c0, o->zero_u, o->xlast, o->work);
+  o->pending = 0;
+  return rc;
 }

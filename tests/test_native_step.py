@@ -1,0 +1,104 @@
+"""The native LB-NMPC sample (roboat.native_step) equals the Python implementation.
+
+Each case runs the same closed loop twice, with ``native_sample`` on and off, and
+compares every command, estimate and counter. The cases make the native sample hand
+back to Python at each of its exits (first sample, rejected and missing measurements,
+a force not applied as sent, saturated allocation, a reconfiguration).
+"""
+
+import numpy as np
+import pytest
+
+from roboat import Platform, Racetrack
+from roboat.lbnmpc import LBNMPC
+from roboat.sim import Plant, Sensors, run_closed_loop
+from roboat.sim.events import (Latch, NanMeasurement, Outlier, SensorDropout,
+                               ThrusterFailure, Unlatch)
+
+CASES = {
+    "nominal_L3": dict(shape="L3", T=24.0),
+    "faults": dict(shape="side_by_side", T=30.0, events=(
+        Outlier(t=4.0, size=2.0), SensorDropout(t=7.0, duration=1.0), NanMeasurement(t=10.0),
+        ThrusterFailure(t=12.0, hull=0, thruster="f3", known=False))),
+    "latch_unlatch": dict(shape="side_by_side", T=26.0, events=(
+        Latch(t=6.0, cell=(1, 0)), Unlatch(t=16.0, hull=1))),
+    "thruster_lag": dict(shape="single", T=12.0, plant=dict(thruster_lag=0.2)),
+    "saturated_allocation": dict(shape="single", T=12.0, tau_max=200.0, offset=(4.0, -3.0, 2.0)),
+    "trans_yaw_current": dict(shape="line3", T=16.0, learn="alpha_trans_yaw",
+                              estimate_current=True, plant=dict(current=(0.05, -0.05))),
+}
+
+
+def _run(case: dict, native: bool):
+    ref = Racetrack()
+    pf = Platform.from_shape(case["shape"])
+    x0 = np.array([*ref.start_pose, 0.0, 0.0, 0.0])
+    x0[:3] += case.get("offset", (0.0, 0.0, 0.0))
+    plant = Plant(pf, x0=x0, **case.get("plant", {}))
+    opts = {k: case[k] for k in ("learn", "estimate_current", "tau_max") if k in case}
+    ctrl = LBNMPC(pf, ref, native_sample=native, **opts)
+    assert (ctrl._fast is not None) == native
+    res = run_closed_loop(plant, Sensors(seed=5), ctrl, ref, case["T"], events=case.get("events", ()))
+    return res, ctrl
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_native_sample_equals_python(name):
+    (a, ca), (b, cb) = _run(CASES[name], True), _run(CASES[name], False)
+    assert a.meta.get("completed", True) and b.meta.get("completed", True)
+    np.testing.assert_allclose(a.forces, b.forces, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(a.x_hat, b.x_hat, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.alpha, b.alpha, rtol=0, atol=1e-9)
+    for key in ("solver_failures", "dropped_measurements", "rejected_measurements"):
+        assert getattr(ca, key) == getattr(cb, key), key
+    assert ca.detected_failures == cb.detected_failures
+    assert ca.mhe.n_samples == cb.mhe.n_samples
+
+
+def test_native_sample_does_the_common_case():
+    """On a nominal run the native sample completes (almost) every sample itself."""
+    ref = Racetrack()
+    pf = Platform.from_shape("L3")
+    ctrl = LBNMPC(pf, ref)
+    calls = {"done": 0, "other": 0}
+    fb = ctrl._fast.feedback
+
+    def counting(y):
+        rc = fb(y)
+        calls["done" if rc == 0 else "other"] += 1
+        return rc
+
+    ctrl._fast.feedback = counting
+    plant = Plant(pf, x0=np.array([*ref.start_pose, 0.0, 0.0, 0.0]))
+    run_closed_loop(plant, Sensors(seed=1), ctrl, ref, 20.0)
+    assert calls["done"] >= 95 and calls["other"] <= 3, calls
+
+
+@pytest.mark.parametrize("where", ["estimate", "command"])
+def test_native_sample_hands_non_finite_values_to_python(where):
+    """A non-finite estimate (or plan) leaves the native sample at the right stage and
+    Python recovers exactly as it does alone."""
+    ref = Racetrack()
+    pf = Platform.from_shape("L3")
+    out = []
+    for native in (True, False):
+        ctrl = LBNMPC(pf, ref, native_sample=native)
+        plant = Plant(pf, x0=np.array([*ref.start_pose, 0.0, 0.0, 0.0]))
+        sens = Sensors(seed=2)
+        tau_prev = np.zeros(3)
+        forces = []
+        for k in range(40):
+            if k == 15:
+                if where == "estimate":
+                    ctrl.mhe.solver.x[-1, 3] = np.nan
+                    ctrl.mhe.solver.prepare()
+                else:
+                    ctrl.mpc.solver.u[0, 0] = np.nan
+                    ctrl.mpc.solver.prepare()
+            cmd = ctrl.step(k * 0.2, np.concatenate([sens.measure(plant.x), tau_prev]))
+            assert np.all(np.isfinite(cmd.forces))
+            forces.append(cmd.forces)
+            tau_prev = pf.B @ plant.advance(cmd.forces, 0.2)
+        out.append((np.array(forces), ctrl.solver_failures))
+    np.testing.assert_allclose(out[0][0], out[1][0], rtol=0, atol=1e-8)
+    assert out[0][1] == out[1][1] >= 1
