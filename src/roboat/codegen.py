@@ -15,6 +15,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import sys
@@ -27,6 +28,7 @@ import numpy as np
 __all__ = ["cache_dir", "NativeKernel", "KernelUnavailable"]
 
 _FLAGS = ("-O3", "-fopenmp-simd", "-fPIC", "-shared")  # -O3 measured ~20 % faster than -O2 here
+_NATIVE = ("-march=native",)  # FMA/AVX where the CPU has them: prepare 48 -> 36 us measured
 _CSRC = Path(__file__).with_name("csrc")
 _KERNEL = _CSRC / "rti_kernel.c"
 _HEADER = _CSRC / "rb_ocp.h"
@@ -59,66 +61,81 @@ def warn_fallback(reason: str) -> None:
         _warned = True
 
 
-def _build(functions: list[ca.Function], has_init: bool, tag: str,
-           dims: tuple[int, ...]) -> Path:
+def _machine_signature() -> str:
+    """What a ``-march=native`` library is specific to (the cache may be shared)."""
+    sig = [platform.machine(), platform.processor(), sys.platform]
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith(("flags", "model name", "Features", "CPU part")):
+                    sig.append(line.strip())
+                    if len(sig) > 6:
+                        break
+    except OSError:
+        pass
+    return "|".join(sig)
+
+
+def _compile_cached(tag: str, key_text: str, write_source, timeout: float) -> Path:  # noqa: ANN001
+    """The cached library for ``key_text``, compiled from ``write_source(tmpdir) -> path``
+    if missing: first for this CPU (``-march=native``), then portable if that fails."""
     cc = _compiler()
     if cc is None:
         raise KernelUnavailable("no C compiler found")
-    kernel_src = _KERNEL.read_text().replace("/* RB_OCP_H_TEXT */", _HEADER.read_text())
-    defines = "".join(f"#define RB_D{i} {int(v)}\n" for i, v in enumerate(dims))
-    blob = ("".join(f.serialize() for f in functions) + kernel_src + defines + "|".join(_FLAGS)
-            + ca.__version__)
+    blob = key_text + "|".join(_FLAGS + _NATIVE) + cc + _machine_signature()
     key = hashlib.sha256(blob.encode()).hexdigest()[:20]
     d = cache_dir()
     so = d / f"roboat_{tag}_{key}.so"
     if so.exists():
         return so
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=d) as tmp:
-            cg = ca.CodeGenerator(f"rb_{tag}.c", {"with_header": False})
-            for f in functions:
-                cg.add(f)
-            src = Path(cg.generate(tmp + os.sep))
-            with open(src, "a") as fh:
-                fh.write("\n#define RB_HAS_INIT 1\n" if has_init else "\n")
-                fh.write(defines)
-                fh.write(kernel_src)
-            out = Path(tmp) / so.name
-            subprocess.run([cc, *_FLAGS, str(src), "-o", str(out), "-lm"], check=True,
-                           capture_output=True, timeout=900)
-            os.replace(out, so)  # atomic: concurrent builders never see half a file
-    except (OSError, subprocess.SubprocessError) as exc:
-        err = getattr(exc, "stderr", b"") or b""
-        raise KernelUnavailable(f"compiling the RTI kernel failed: {exc} {err.decode(errors='replace')[:300]}") from exc
-    return so
+    errors = []
+    for flags in (_FLAGS + _NATIVE, _FLAGS):
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=d) as tmp:
+                src = write_source(Path(tmp))
+                out = Path(tmp) / so.name
+                subprocess.run([cc, *flags, str(src), "-o", str(out), "-lm"], check=True,
+                               capture_output=True, timeout=timeout)
+                os.replace(out, so)  # atomic: concurrent builders never see half a file
+                return so
+        except (OSError, subprocess.SubprocessError) as exc:
+            err = getattr(exc, "stderr", b"") or b""
+            errors.append(f"{exc} {err.decode(errors='replace')[:300]}")
+    raise KernelUnavailable(f"compiling the {tag} kernel failed: {errors[-1]}")
+
+
+def _build(functions: list[ca.Function], has_init: bool, tag: str,
+           dims: tuple[int, ...]) -> Path:
+    kernel_src = _KERNEL.read_text().replace("/* RB_OCP_H_TEXT */", _HEADER.read_text())
+    defines = "".join(f"#define RB_D{i} {int(v)}\n" for i, v in enumerate(dims))
+
+    def write(tmp: Path) -> Path:
+        cg = ca.CodeGenerator(f"rb_{tag}.c", {"with_header": False})
+        for f in functions:
+            cg.add(f)
+        src = Path(cg.generate(str(tmp) + os.sep))
+        with open(src, "a") as fh:
+            fh.write("\n#define RB_HAS_INIT 1\n" if has_init else "\n")
+            fh.write(defines)
+            fh.write(kernel_src)
+        return src
+
+    key_text = "".join(f.serialize() for f in functions) + kernel_src + defines + ca.__version__
+    return _compile_cached(tag, key_text, write, timeout=900)
 
 
 def build_plain(source: Path, tag: str) -> Path:
     """Compile one hand-written C file of ``csrc/`` (with ``rb_ocp.h``) into a cached
     shared library; raises :class:`KernelUnavailable` when that is not possible."""
-    cc = _compiler()
-    if cc is None:
-        raise KernelUnavailable("no C compiler found")
     src_text = source.read_text().replace('#include "rb_ocp.h"', _HEADER.read_text())
-    key = hashlib.sha256((src_text + "|".join(_FLAGS) + sys.platform).encode()).hexdigest()[:20]
-    d = cache_dir()
-    so = d / f"roboat_{tag}_{key}.so"
-    if so.exists():
-        return so
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=d) as tmp:
-            src = Path(tmp) / source.name
-            src.write_text(src_text)
-            out = Path(tmp) / so.name
-            subprocess.run([cc, *_FLAGS, str(src), "-o", str(out), "-lm"], check=True,
-                           capture_output=True, timeout=300)
-            os.replace(out, so)
-    except (OSError, subprocess.SubprocessError) as exc:
-        err = getattr(exc, "stderr", b"") or b""
-        raise KernelUnavailable(f"compiling {source.name} failed: {exc} {err.decode(errors='replace')[:300]}") from exc
-    return so
+
+    def write(tmp: Path) -> Path:
+        src = tmp / source.name
+        src.write_text(src_text)
+        return src
+
+    return _compile_cached(tag, src_text, write, timeout=300)
 
 
 class OcpContext(ctypes.Structure):

@@ -250,10 +250,10 @@ int roboat_prepare(const rb_int* d, const double* X, const double* U, const doub
         lamn[i] += s;
       }
       for (c = 0; c < cols; ++c) {
-        double y[NXP] = {0};
-        rb_mv_acc(Wp, GC(k, c), y);
-        rb_mv_acc(Ap, Y + c * NXP, y);
-        for (i = 0; i < NXP; ++i) Yn[c * NXP + i] = y[i];
+        double y1[NXP] = {0}, y2[NXP] = {0};
+        rb_mv_acc(Wp, GC(k, c), y1);
+        rb_mv_acc(Ap, Y + c * NXP, y2);
+        for (i = 0; i < NXP; ++i) Yn[c * NXP + i] = y1[i] + y2[i];
       }
     } else {
       for (c = 0; c < cols; ++c) {
@@ -278,16 +278,16 @@ int roboat_prepare(const rb_int* d, const double* X, const double* U, const doub
         for (i = NU; i < NUP; ++i) { Btp[m][i] = 0.0; Sp[m][i] = 0.0; }
       }
       for (c = 0; c < cols; ++c) {
-        double h[NUP] = {0};
+        /* two independent accumulations (the sums are short and latency-bound) */
+        double h1[NUP] = {0}, h2[NUP] = {0};
         const double* yc = Yn + c * NXP;
+        const double* gc = GC(kk, c); /* zero from column r0 on */
         for (m = 0; m < NX; ++m)
-          for (i = 0; i < NUP; ++i) h[i] += Btp[m][i] * yc[m];
-        if (c < r0) {
-          const double* gc = GC(kk, c);
-          for (m = 0; m < NX; ++m)
-            for (i = 0; i < NUP; ++i) h[i] += Sp[m][i] * gc[m];
-        }
-        for (i = 0; i < NU; ++i) H[(r0 + i) * NCOL + c] = h[i];
+          for (i = 0; i < NUP; ++i) {
+            h1[i] += Btp[m][i] * yc[m];
+            h2[i] += Sp[m][i] * gc[m];
+          }
+        for (i = 0; i < NU; ++i) H[(r0 + i) * NCOL + c] = h1[i] + h2[i];
       }
       for (i = 0; i < NU; ++i) {
         double* hrow = H + (r0 + i) * NCOL;
