@@ -61,14 +61,16 @@ def test_native_sample_does_the_common_case():
     pf = Platform.from_shape("L3")
     ctrl = LBNMPC(pf, ref)
     calls = {"done": 0, "other": 0}
-    fb = ctrl._fast.feedback
 
-    def counting(y):
-        rc = fb(y)
-        calls["done" if rc == 0 else "other"] += 1
-        return rc
+    def counting(fn):
+        def wrapped(y):
+            rc = fn(y)
+            calls["done" if rc == 0 else "other"] += 1
+            return rc
+        return wrapped
 
-    ctrl._fast.feedback = counting
+    ctrl._fast.feedback = counting(ctrl._fast.feedback)
+    ctrl._fast.step = counting(ctrl._fast.step)
     plant = Plant(pf, x0=np.array([*ref.start_pose, 0.0, 0.0, 0.0]))
     run_closed_loop(plant, Sensors(seed=1), ctrl, ref, 20.0)
     assert calls["done"] >= 95 and calls["other"] <= 3, calls

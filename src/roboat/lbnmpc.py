@@ -56,6 +56,14 @@ estimate. Measured (4 shapes x 2 seeds, one lap): noise on the velocities alone 
 same accuracy as adding 0.005 on the pose (0.0341 vs 0.0340 m) with a 3x smaller NMHE QP."""
 
 
+def _as_measurement(y: np.ndarray) -> np.ndarray:
+    if type(y) is not np.ndarray or y.dtype != np.float64 or y.ndim != 1:
+        y = np.asarray(y, dtype=float).reshape(-1)
+    if y.shape[0] < 4:
+        raise ValueError(f"measurement y must have at least 4 entries [E, N, psi, r] (got {y.shape[0]})")
+    return y
+
+
 class LBNMPC:
     """Learning-based NMPC of a latched platform.
 
@@ -255,9 +263,7 @@ class LBNMPC:
     def feedback(self, t: float, y: np.ndarray) -> Command:
         """Measurement ``y = [E, N, psi, r, tau_u, tau_v, tau_r]`` -> thruster forces."""
         t0 = time.perf_counter()
-        y = np.asarray(y, dtype=float).reshape(-1)
-        if y.shape[0] < 4:
-            raise ValueError(f"measurement y must have at least 4 entries [E, N, psi, r] (got {y.shape[0]})")
+        y = _as_measurement(y)
         fast = self._fast
         stage = PY_START
         if fast is not None and self._started and self._fast_ready():
@@ -265,6 +271,11 @@ class LBNMPC:
             if stage == DONE:
                 return self._fast_command(t, t0)
             self._fast_pull(stage)
+        return self._feedback_from(stage, t, y, t0)
+
+    def _feedback_from(self, stage: int, t: float, y: np.ndarray, t0: float) -> Command:
+        """The feedback phase in Python, from where the native sample stopped."""
+        fast = self._fast
         tm = fast.times if stage > PY_START else None  # type: ignore[union-attr]
         if stage == PY_START:
             x_hat, p_hat = self._estimate(t, y)
@@ -458,13 +469,59 @@ class LBNMPC:
         that followed it (``total`` = the whole sample's compute). Used separately,
         :meth:`feedback` reports the preparation done before it.
         """
-        cmd = self.feedback(t, y)
+        t0 = time.perf_counter()
+        fast = self._fast
+        t_next = t + self.dt
+        if (fast is not None and self._started and self._t_planned is not None
+                and abs(t_next - self._t_planned - self.dt) < 1e-9 and self._fast_ready()):
+            # the common case as one native call: feedback and the preparation after it
+            y = _as_measurement(y)
+            fast.xref_last[:] = self.reference.state(t_next + self.mpc.N * self.dt)
+            stage = fast.step(y)
+            if stage == DONE:
+                return self._fast_step_command(t, t0)
+            self._fast_pull(stage)
+            cmd = self._feedback_from(stage, t, y, t0)
+        else:
+            cmd = self.feedback(t, y)
         self.prepare()
         tm = cmd.timing
         tm.update(self._prep_times)
         tm["mhe"] = tm["mhe_feedback"] + tm["mhe_prepare"]
         tm["nmpc"] = tm["nmpc_feedback"] + tm["nmpc_prepare"]
-        tm["total"] = tm["feedback"] + tm["prepare"]
+        tm["total"] = time.perf_counter() - t0
+        return cmd
+
+    def _fast_step_command(self, t: float, t0: float) -> Command:
+        fast = self._fast
+        assert fast is not None
+        t1 = time.perf_counter()
+        if fast.prepare_code:
+            raise RuntimeError(f"RTI kernel failed in preparation (code {fast.prepare_code})")
+        tm = fast.times
+        m_fb, c_fb, al, m_pr, c_pr = tm.tolist()
+        est = self.mhe
+        ms, cs = est.solver, self.mpc.solver
+        ms._mark_fed_back(m_fb)
+        cs._mark_fed_back(c_fb)
+        ms._prepared = cs._prepared = True
+        ms.info.prepare_time, cs.info.prepare_time = m_pr, c_pr
+        est.n_samples += 1
+        est._rejected_run = est._missing_run = 0
+        forces = fast.forces.copy()
+        self._f_prev = forces
+        self._t_next = self._t_planned = t + self.dt
+        fb = (t1 - t0) - (m_pr + c_pr)  # Python before the call + the native feedback
+        self._prep_times = {"mhe_prepare": m_pr, "nmpc_prepare": c_pr, "prepare": m_pr + c_pr}
+        cmd = Command(forces=forces, tau=fast.tau.copy(), alpha=fast.p_hat.copy(),
+                      x_hat=fast.x_hat.copy(), saturated=False, timing={
+                          "mhe_feedback": m_fb, "nmpc_feedback": c_fb, "allocation": al,
+                          "feedback": fb, "mhe_prepare": m_pr, "nmpc_prepare": c_pr,
+                          "mhe": m_fb + m_pr, "nmpc": c_fb + c_pr})
+        self.last = cmd
+        t2 = time.perf_counter()
+        cmd.timing["prepare"] = m_pr + c_pr + (t2 - t1)
+        cmd.timing["total"] = t2 - t0
         return cmd
 
     # ------------------------------------------------------------------ internals

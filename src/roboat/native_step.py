@@ -66,6 +66,8 @@ def _library() -> ctypes.CDLL:
             f = getattr(lib, name)
             f.restype = ctypes.c_int
             f.argtypes = [_vp]
+        lib.rb_lb_step.restype = ctypes.c_int
+        lib.rb_lb_step.argtypes = [_vp, _vp]
         _lib = lib
     return _lib
 
@@ -120,6 +122,9 @@ class NativeStep:
         self._t = (ctypes.c_double * 5).from_address(ctypes.addressof(s) + _Lb.t_mhe_fb.offset)
         self.times = np.ctypeslib.as_array(self._t)
         self._fb, self._prep = self.lib.rb_lb_feedback, self.lib.rb_lb_prepare
+        self._step = self.lib.rb_lb_step
+        self._prep_rc = ctypes.c_int(0)
+        self._prep_rc_ptr = ctypes.addressof(self._prep_rc)
         self._ny = -1
         self.set_allocator(ctrl.allocator)
 
@@ -158,6 +163,24 @@ class NativeStep:
         if n != self._ny:
             self.s.ny = self._ny = n
         return self._fb(self.ptr)
+
+    def step(self, y: np.ndarray) -> int:
+        """:meth:`feedback`, then, if it completed, :meth:`prepare` (its code in
+        :attr:`prepare_code`), in one native call."""
+        n = y.shape[0]
+        if n >= 7:
+            self.y[:] = y[:7]
+            n = 7
+        else:
+            self.y[:n] = y
+        if n != self._ny:
+            self.s.ny = self._ny = n
+        return self._step(self.ptr, self._prep_rc_ptr)
+
+    @property
+    def prepare_code(self) -> int:
+        """Return code of the preparation run by the last :meth:`step` (0: done)."""
+        return self._prep_rc.value
 
     def prepare(self) -> int:
         """Native preparation (the reference moved on by one step: :attr:`xref_last`)."""

@@ -218,3 +218,11 @@ int rb_lb_prepare(rb_lb* s) {
   s->t_mpc_prep = rb_now() - t1;
   return 0;
 }
+
+/* A whole sample: feedback, then (when it completed) preparation. Returns the feedback's
+ * code; the preparation's is in *prep_rc. */
+int rb_lb_step(rb_lb* s, int* prep_rc) {
+  int rc = rb_lb_feedback(s);
+  *prep_rc = rc == RB_DONE ? rb_lb_prepare(s) : 0;
+  return rc;
+}
