@@ -27,7 +27,7 @@ import numpy as np
 
 __all__ = ["cache_dir", "NativeKernel", "KernelUnavailable"]
 
-_FLAGS = ("-O3", "-fopenmp-simd", "-fPIC", "-shared")  # -O3 measured ~20 % faster than -O2 here
+_FLAGS = ("-O3", "-funroll-loops", "-fopenmp-simd", "-fPIC", "-shared")  # measured fastest here
 _NATIVE = ("-march=native",)  # FMA/AVX where the CPU has them: prepare 48 -> 36 us measured
 _CSRC = Path(__file__).with_name("csrc")
 _KERNEL = _CSRC / "rti_kernel.c"

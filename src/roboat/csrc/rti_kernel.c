@@ -95,6 +95,19 @@ static inline void rb_mv_acc(const double (*M)[NXP], const double* x, double* y)
   }
 }
 
+/* Indices of the nonzero columns M[m] (m < NX, w entries each): most stages' weight,
+ * cross-weight and input matrices have whole zero columns (unmeasured or unweighted
+ * states, inputs that act on a few states), which the products below then skip. */
+static rb_int rb_nzcols(const double* M, rb_int w, int* idx) {
+  rb_int m, i, n = 0;
+  for (m = 0; m < NX; ++m) {
+    int nz = 0;
+    for (i = 0; i < w; ++i) nz |= M[m * w + i] != 0.0;
+    if (nz) idx[n++] = (int)m;
+  }
+  return n;
+}
+
 int roboat_prepare(const rb_int* d, const double* X, const double* U, const double* P,
                    const double* P0, const double* UP, const double* Wdu,
                    double* H, double* g, double* JNG, double* rNout, double* G, double* gx,
@@ -111,7 +124,8 @@ int roboat_prepare(const rb_int* d, const double* X, const double* U, const doub
   double* cw = rhoN + NRN + NCOL;          /* casadi work */
   casadi_int* ciw = rb_iw(cw);
   double Ap[NX][NXP], Wp[NX][NXP], Btp[NX][NUP], Sp[NX][NUP];
-  rb_int k, i, j, c, m;
+  int nzw_idx[NX], nzb_idx[NX], nzs_idx[NX];
+  rb_int k, i, j, c, m, z, nzw, nzb, nzs;
   (void)d; (void)P0;
   /* 1. linearise each interval */
   for (k = 0; k < N_; ++k) {
@@ -237,6 +251,7 @@ int roboat_prepare(const rb_int* d, const double* X, const double* U, const doub
       }
     }
 #endif
+    nzw = rb_nzcols(&Wp[0][0], NXP, nzw_idx);
     if (k < N_) {
       const double* A = AM(k);
       /* (A')[:, m] = row m of A */
@@ -251,14 +266,24 @@ int roboat_prepare(const rb_int* d, const double* X, const double* U, const doub
       }
       for (c = 0; c < cols; ++c) {
         double y1[NXP] = {0}, y2[NXP] = {0};
-        rb_mv_acc(Wp, GC(k, c), y1);
+        const double* gc = GC(k, c);
+        for (z = 0; z < nzw; ++z) {
+          const rb_int mm = nzw_idx[z];
+          const double sc = gc[mm];
+          for (i = 0; i < NXP; ++i) y1[i] += Wp[mm][i] * sc;
+        }
         rb_mv_acc(Ap, Y + c * NXP, y2);
         for (i = 0; i < NXP; ++i) Yn[c * NXP + i] = y1[i] + y2[i];
       }
     } else {
       for (c = 0; c < cols; ++c) {
         double y[NXP] = {0};
-        rb_mv_acc(Wp, GC(k, c), y);
+        const double* gc = GC(k, c);
+        for (z = 0; z < nzw; ++z) {
+          const rb_int mm = nzw_idx[z];
+          const double sc = gc[mm];
+          for (i = 0; i < NXP; ++i) y[i] += Wp[mm][i] * sc;
+        }
         for (i = 0; i < NXP; ++i) Yn[c * NXP + i] = y[i];
       }
     }
@@ -277,16 +302,23 @@ int roboat_prepare(const rb_int* d, const double* X, const double* U, const doub
         }
         for (i = NU; i < NUP; ++i) { Btp[m][i] = 0.0; Sp[m][i] = 0.0; }
       }
+      nzb = rb_nzcols(&Btp[0][0], NUP, nzb_idx);
+      nzs = rb_nzcols(&Sp[0][0], NUP, nzs_idx);
       for (c = 0; c < cols; ++c) {
         /* two independent accumulations (the sums are short and latency-bound) */
         double h1[NUP] = {0}, h2[NUP] = {0};
         const double* yc = Yn + c * NXP;
         const double* gc = GC(kk, c); /* zero from column r0 on */
-        for (m = 0; m < NX; ++m)
-          for (i = 0; i < NUP; ++i) {
-            h1[i] += Btp[m][i] * yc[m];
-            h2[i] += Sp[m][i] * gc[m];
-          }
+        for (z = 0; z < nzb; ++z) {
+          const rb_int mm = nzb_idx[z];
+          const double sc = yc[mm];
+          for (i = 0; i < NUP; ++i) h1[i] += Btp[mm][i] * sc;
+        }
+        for (z = 0; z < nzs; ++z) {
+          const rb_int mm = nzs_idx[z];
+          const double sc = gc[mm];
+          for (i = 0; i < NUP; ++i) h2[i] += Sp[mm][i] * sc;
+        }
         for (i = 0; i < NU; ++i) H[(r0 + i) * NCOL + c] = h1[i] + h2[i];
       }
       for (i = 0; i < NU; ++i) {
@@ -351,8 +383,9 @@ void roboat_decision_blocks(const rb_int* d, const double* H, const double* g, c
   }
 }
 
-/* Cholesky of the m x m SPD matrix A (row-major, in place, lower). 0 on success. */
-static int rb_chol(rb_int m, double* A) {
+/* Cholesky of the m x m SPD matrix A (row-major, in place, lower). 0 on success.
+ * Unblocked (dot-product) form: any m. */
+static int rb_chol_unblocked(rb_int m, double* A) {
   rb_int i, j;
   for (j = 0; j < m; ++j) {
     double* aj = A + j * m;
@@ -365,6 +398,60 @@ static int rb_chol(rb_int m, double* A) {
       for (i = j + 1; i < m; ++i) {
         double* ai = A + i * m;
         ai[j] = (ai[j] - rb_dot(j, ai, aj)) * inv;
+      }
+    }
+  }
+  return 0;
+}
+
+/* Blocked right-looking form (block columns of 4; the trailing update is a rank-4 update
+ * with contiguous inner loops, a quarter of the memory traffic of rank-1 updates;
+ * measured 25-30 % faster for m = 45..52). m <= NW. */
+#define RB_CHB 4
+static int rb_chol(rb_int m, double* A) {
+  double Pt[RB_CHB * (NW > 0 ? NW : 1)];
+  rb_int jb, i, l, q, r;
+  if (m > NW) return rb_chol_unblocked(m, A);
+  for (jb = 0; jb < m; jb += RB_CHB) {
+    const rb_int b = (m - jb) < RB_CHB ? (m - jb) : RB_CHB;
+    /* the block column: diagonal block and panel, unblocked */
+    for (q = 0; q < b; ++q) {
+      const rb_int j = jb + q;
+      double* aj = A + j * m;
+      double d = aj[j];
+      for (r = jb; r < j; ++r) d -= aj[r] * aj[r];
+      if (!(d > 1e-300)) return 1;
+      d = sqrt(d);
+      aj[j] = d;
+      {
+        const double inv = 1.0 / d;
+        for (i = j + 1; i < m; ++i) {
+          double* ai = A + i * m;
+          double t = ai[j];
+          for (r = jb; r < j; ++r) t -= ai[r] * aj[r];
+          ai[j] = t * inv;
+        }
+      }
+    }
+    if (jb + b >= m) break;
+    for (q = 0; q < b; ++q) /* the panel by columns, contiguous */
+      for (i = jb + b; i < m; ++i) Pt[q * m + i] = A[i * m + jb + q];
+    if (b == RB_CHB) {
+      const double *p0 = Pt, *p1 = Pt + m, *p2 = Pt + 2 * m, *p3 = Pt + 3 * m;
+      for (i = jb + RB_CHB; i < m; ++i) {
+        double* ai = A + i * m;
+        const double l0 = ai[jb], l1 = ai[jb + 1], l2 = ai[jb + 2], l3 = ai[jb + 3];
+        for (l = jb + RB_CHB; l <= i; ++l)
+          ai[l] -= l0 * p0[l] + l1 * p1[l] + l2 * p2[l] + l3 * p3[l];
+      }
+    } else {
+      for (i = jb + b; i < m; ++i) {
+        double* ai = A + i * m;
+        for (q = 0; q < b; ++q) {
+          const double lq = ai[jb + q];
+          const double* pq = Pt + q * m;
+          for (l = jb + b; l <= i; ++l) ai[l] -= lq * pq[l];
+        }
       }
     }
   }
