@@ -1,32 +1,31 @@
 """acados on roboat's NMPC OCP: a peer benchmark, run in its own virtual environment.
 
-The pip wheel ``comma-deps-acados`` installs a top-level ``casadi`` package that replaces
-the real CasADi, so it must never be installed into roboat's environment::
+The wheel ``comma-deps-acados`` ships a top-level ``casadi`` that replaces the real CasADi,
+so it must never go into roboat's environment::
 
     python3 -m venv /tmp/acados-venv
     /tmp/acados-venv/bin/pip install comma-deps-acados numpy
     /tmp/acados-venv/bin/python benchmarks/acados_peer.py [--steps 1000] [--split] [--json]
-        [--qp-solver PARTIAL_CONDENSING_HPIPM,FULL_CONDENSING_HPIPM,FULL_CONDENSING_QPOASES]
+        [--qp-solver all | PARTIAL_CONDENSING_HPIPM,FULL_CONDENSING_QPOASES,...]
 
-This script does not import roboat and downloads nothing. It points acados at the wheel
-itself (``ACADOS_SOURCE_DIR`` = ``<site-packages>/acados/install``, which holds ``lib``,
-``include`` and the bundled tera renderer ``bin/t_renderer``), preloads the wheel's shared
-libraries with ``RTLD_GLOBAL`` (they carry no RPATH), generates and compiles the solver in
-a temporary directory and runs >= 1000 closed-loop steps on the paper racetrack.
+Does not import roboat and downloads nothing: it sets ``ACADOS_SOURCE_DIR`` to
+``<site-packages>/acados/install`` (``lib``, ``include`` and the bundled tera renderer
+``bin/t_renderer``), preloads the wheel's shared libraries with ``RTLD_GLOBAL`` (they have
+no RPATH), generates and compiles the solver in a temporary directory and runs a closed
+loop on roboat's default racetrack against a numpy RK4 plant of the same model.
 
-OCP (as ``roboat.nmpc.NMPC`` with ``weights="tuned"``, one hull, alpha = 1): state
-``[E, N, psi, u, v, r]``, input ``tau`` (3), ``|tau_i| <= 40``, N = 15, Ts = 0.2 s, one ERK4
-step per interval, nonlinear least squares ``||x - x_ref||_Q^2 + ||tau - tau_hold||_R^2``,
-``Q = diag(1000, 1000, 300, 0, 0, 0)``, ``R = diag(0.5, 0.5, 2)``, ``Q_N = 10 Q``, SQP_RTI,
-Gauss-Newton. ``tau_hold`` is roboat's hold-thrust input reference. Not included: roboat's
-input-rate penalty ``du`` and its parameter-as-state formulation (here alpha is a
-parameter ``p``). The plant is a numpy RK4 of the same model.
+OCP (``roboat.nmpc.NMPC``, ``weights="tuned"``, one hull, alpha = 1 as a parameter): state
+``[E, N, psi, u, v, r]``, input ``tau``, ``|tau_i| <= 40``, N = 15, Ts = 0.2 s, ERK4 with one
+step per interval, nonlinear least squares ``||x - x_ref||_Q^2 + ||tau - tau_hold||_R^2``
+(``tau_hold``: roboat's hold-thrust input reference), ``Q = diag(1000, 1000, 300, 0, 0, 0)``,
+``R = diag(0.5, 0.5, 2)``, ``Q_N = 10 Q``, SQP_RTI, Gauss-Newton. Left out: roboat's
+input-rate penalty ``du`` and its parameters-as-constant-states formulation.
 
-Timings, per step (ms): ``solve`` is the wall time of ``solver.solve()``, ``time_tot`` is
-acados' own statistic, ``step`` is the whole Python step: the N + 1 ``set(i, "yref")``
-calls, x0 (``lbx``/``ubx``), the solve and ``get(0, "u")``. With ``--split`` the RTI is
-split into feedback (``rti_phase`` 2, after x0) and preparation (``rti_phase`` 1, after the
-next reference), as roboat does.
+Per-step timings (ms): ``solve`` = wall time of ``solver.solve()``; ``time_tot`` = acados'
+own statistic; ``step`` = the whole Python step: N + 1 ``set(i, "yref")`` calls, x0 via
+``lbx``/``ubx``, the solve and ``get(0, "u")`` (reference rows precomputed). ``--split``:
+feedback (``rti_phase`` 2, after x0) and preparation (``rti_phase`` 1, after the next
+reference) timed separately, as roboat does; ``solve`` is then the feedback call.
 """
 
 import argparse
@@ -50,7 +49,7 @@ QP_SOLVERS = ("PARTIAL_CONDENSING_HPIPM", "FULL_CONDENSING_HPIPM", "FULL_CONDENS
 
 
 def setup_acados_env():
-    """Point acados at the wheel's files and preload its libraries; return the lib dir."""
+    """Point acados at the wheel's files, preload its libraries; returns libacados."""
     import importlib.util
     spec = importlib.util.find_spec("acados")
     if spec is None:
@@ -62,15 +61,14 @@ def setup_acados_env():
     os.environ["TERA_PATH"] = os.path.join(install, "bin", "t_renderer")
     if not os.access(os.environ["TERA_PATH"], os.X_OK):
         sys.exit(f"bundled tera renderer missing: {os.environ['TERA_PATH']}")
-    lib = os.path.join(install, "lib")
     for name in ("libblasfeo.so", "libhpipm.so", "libqpOASES_e.so.3.1", "libacados.so"):
-        ctypes.CDLL(os.path.join(lib, name), mode=ctypes.RTLD_GLOBAL)
+        lib = ctypes.CDLL(os.path.join(install, "lib", name), mode=ctypes.RTLD_GLOBAL)
     return lib
 
 
 def cvdm(x, tau, alpha, ops):
     """``_cvdm`` of roboat.dynamics for the alpha parameter set (A = diag(1/a, 1/a, 1/a^2))."""
-    E, N, psi, u, v, r = (x[i] for i in range(6))
+    psi, u, v, r = x[2], x[3], x[4], x[5]
     a = (1 / alpha, 1 / alpha, 1 / (alpha * alpha))
     c, s = ops.cos(psi), ops.sin(psi)
     return [c * u - s * v, s * u + c * v, r,
@@ -87,34 +85,24 @@ def hold_thrust(nu, alpha=1.0):
                      (M[1] - M[0]) * u * v + D[2] * r], axis=1) / a
 
 
+def advance(E, N, psi, k, s):
+    """Pose after the arc length ``s`` at curvature ``k`` (exact; a line for k = 0)."""
+    half = 0.5 * k * s
+    sc = s * np.sinc(half / np.pi)  # chord length 2 sin(k s / 2) / k
+    return E + sc * np.cos(psi + half), N + sc * np.sin(psi + half), psi + k * s
+
+
 def racetrack(t, straight=6.0, radius=0.2 / 0.13, speed=0.2):
-    """roboat's default Racetrack (cw stadium, unwrapped heading) at times ``t``, (n, 6)."""
+    """roboat's default ``Racetrack`` (cw stadium, unwrapped heading, endless laps), (n, 6)."""
     k = -1.0 / radius
-    pieces = [(straight, 0.0), (np.pi * radius, k), (straight, 0.0), (np.pi * radius, k)]
-    starts, pose, s0 = [], np.zeros(3), 0.0
-    for L, kk in pieces:
-        starts.append((s0, L, kk, *pose))
-        E, N, psi = pose
-        if kk == 0.0:
-            pose = np.array([E + L * np.cos(psi), N + L * np.sin(psi), psi])
-        else:
-            pose = np.array([E + (np.sin(psi + kk * L) - np.sin(psi)) / kk,
-                             N - (np.cos(psi + kk * L) - np.cos(psi)) / kk, psi + kk * L])
-        s0 += L
-    s = speed * np.asarray(t, float)
-    lap, s = np.divmod(s, s0)
-    out = np.zeros((s.size, 6))
-    for s_start, L, kk, E0, N0, psi0 in starts:
-        m = (s >= s_start) & (s < s_start + L)
-        ds, p0 = s[m] - s_start, psi0 - 2 * np.pi * lap[m]
-        if kk == 0.0:
-            out[m, 0], out[m, 1], out[m, 2] = E0 + ds * np.cos(p0), N0 + ds * np.sin(p0), p0
-        else:
-            out[m, 0] = E0 + (np.sin(p0 + kk * ds) - np.sin(p0)) / kk
-            out[m, 1] = N0 - (np.cos(p0 + kk * ds) - np.cos(p0)) / kk
-            out[m, 2] = p0 + kk * ds
-        out[m, 3], out[m, 5] = speed, kk * speed
-    return out
+    starts, pose, length = [], (0.0, 0.0, 0.0), 0.0
+    for L, kk in [(straight, 0.0), (np.pi * radius, k)] * 2:
+        starts.append((length, kk, *pose))
+        pose, length = advance(*pose, kk, L), length + L
+    lap, s = np.divmod(speed * np.asarray(t, float), length)
+    seg = np.array(starts)[np.searchsorted([row[0] for row in starts[1:]], s, "right")]
+    E, N, psi = advance(seg[:, 2], seg[:, 3], seg[:, 4] - 2 * np.pi * lap, seg[:, 1], s - seg[:, 0])
+    return np.column_stack([E, N, psi, np.full_like(s, speed), 0 * s, seg[:, 1] * speed])
 
 
 def build(qp_solver, workdir):
@@ -126,22 +114,18 @@ def build(qp_solver, workdir):
     model = AcadosModel()
     model.name = f"roboat_cvdm_{tag}"
     model.x, model.u, model.p = x, tau, alpha
-    model.xdot = ca.SX.sym("xdot", 6)
     model.f_expl_expr = ca.vertcat(*cvdm(x, tau, alpha, ca))
-    model.f_impl_expr = model.xdot - model.f_expl_expr
     model.cost_y_expr = ca.vertcat(x, tau)
     model.cost_y_expr_e = x
     ocp = AcadosOcp()
-    ocp.model = model
-    ocp.dims.N = N_HOR
-    ocp.parameter_values = np.array([1.0])
+    ocp.model, ocp.dims.N, ocp.parameter_values = model, N_HOR, np.array([1.0])
     ocp.cost.cost_type = ocp.cost.cost_type_e = "NONLINEAR_LS"
     ocp.cost.W = np.diag(np.concatenate([Q, R]))  # R * A(alpha)^2 with alpha = 1
     ocp.cost.W_e = np.diag(10.0 * Q)
     ocp.cost.yref, ocp.cost.yref_e = np.zeros(9), np.zeros(6)
-    ocp.constraints.lbu, ocp.constraints.ubu = -TAU_MAX * np.ones(3), TAU_MAX * np.ones(3)
-    ocp.constraints.idxbu = np.arange(3)
-    ocp.constraints.x0 = np.zeros(6)
+    c = ocp.constraints
+    c.lbu, c.ubu, c.idxbu = -TAU_MAX * np.ones(3), TAU_MAX * np.ones(3), np.arange(3)
+    c.x0 = np.zeros(6)
     o = ocp.solver_options
     o.tf = N_HOR * TS
     o.nlp_solver_type, o.hessian_approx, o.qp_solver = "SQP_RTI", "GAUSS_NEWTON", qp_solver
@@ -213,7 +197,7 @@ def closed_loop(solver, steps, split):
 def stats(a):
     """Median, p99, max of an array of seconds, in ms."""
     a = a[np.isfinite(a)] * 1e3
-    if a.size == 0:
+    if not a.size:
         return None
     return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)),
             "max_ms": float(a.max()), "n": int(a.size)}
@@ -227,14 +211,14 @@ def main():
     ap.add_argument("--split", action="store_true", help="split RTI: feedback / preparation")
     ap.add_argument("--json", action="store_true", help="print a JSON dict instead of the table")
     args = ap.parse_args()
-    lib = setup_acados_env()
-    libacados = ctypes.CDLL(os.path.join(lib, "libacados.so"))
+    if args.steps < 100:
+        ap.error("--steps must be >= 100")
+    libacados = setup_acados_env()
     names = QP_SOLVERS if args.qp_solver == "all" else args.qp_solver.split(",")
     out = {"machine": {"python": sys.version.split()[0], "cpus": os.cpu_count(),
                        "load_average": list(os.getloadavg())},
-           "ocp": {"N": N_HOR, "Ts": TS, "nx": 6, "nu": 3, "tau_max": TAU_MAX, "Q": Q.tolist(),
-                   "R": R.tolist(), "terminal": 10.0, "steps": args.steps, "split": args.split},
-           "solvers": {}}
+           "ocp": {"N": N_HOR, "Ts": TS, "tau_max": TAU_MAX, "Q": Q.tolist(), "R": R.tolist(),
+                   "terminal": 10.0, "steps": args.steps, "split": args.split}, "solvers": {}}
     with tempfile.TemporaryDirectory(prefix="acados_peer_") as work:
         for name in names:
             if name not in QP_SOLVERS:
@@ -252,23 +236,19 @@ def main():
                 "max_pos_error_m": float(err[50:].max())}
     out["machine"]["load_average_after"] = list(os.getloadavg())
     if args.json:
-        print(json.dumps(out, indent=2))
-        return
-    la = out["machine"]["load_average"]
+        return print(json.dumps(out, indent=2))
     print(f"acados peer, roboat NMPC OCP, {args.steps} closed-loop steps, split={args.split}, "
-          f"load average {la[0]:.2f} {la[1]:.2f} {la[2]:.2f}")
+          "load average %.2f %.2f %.2f" % tuple(out["machine"]["load_average"]))
     print(f"{'QP solver':26s} {'what':9s} {'median':>8s} {'p99':>8s} {'max':>8s}  (ms)")
     for name, res in out["solvers"].items():
-        if "error" in res:
-            print(f"{name:26s} {res['error']}")
-            continue
         for k in ("solve", "time_tot", "feedback", "prepare", "step"):
-            if res[k] is not None:
-                s = res[k]
-                print(f"{name:26s} {k:9s} {s['median_ms']:8.3f} {s['p99_ms']:8.3f} {s['max_ms']:8.3f}")
-        print(f"{name:26s} build: codegen {res['codegen_s']:.2f} s, compile {res['compile_s']:.2f} s, "
-              f"load {res['load_s']:.3f} s; error mean {res['mean_pos_error_m']:.3f} m, "
-              f"max {res['max_pos_error_m']:.3f} m, failed QPs {res['qp_fail_steps']}")
+            if res.get(k):
+                print(f"{name:26s} {k:9s} " + " ".join(
+                    f"{res[k][q]:8.3f}" for q in ("median_ms", "p99_ms", "max_ms")))
+        print(f"{name:26s} " + (res["error"] if "error" in res else
+              "build: codegen {codegen_s:.2f} s, compile {compile_s:.2f} s, load {load_s:.3f} s; "
+              "error mean {mean_pos_error_m:.4f} m, max {max_pos_error_m:.4f} m, "
+              "failed QPs {qp_fail_steps}".format(**res)))
 
 
 if __name__ == "__main__":

@@ -202,6 +202,7 @@ class LBNMPC:
         self.last: Command | None = None
         self._prep_times = {"mhe_prepare": 0.0, "nmpc_prepare": 0.0, "prepare": 0.0}
         self._fast: NativeStep | None = None
+        self._ref_cache: tuple[float, np.ndarray] | None = None
         if compiled and native_sample:
             try:
                 self._fast = NativeStep(self)
@@ -435,7 +436,7 @@ class LBNMPC:
         fast = self._fast
         if advance and fast is not None and self._fast_ready_prepare():
             # the usual case: one sample later, only the new end of the horizon is new
-            fast.xref_last[:] = self.reference.state(self._t_next + self.mpc.N * self.dt)
+            fast.xref_last[:] = self._ref_end(self._t_next + self.mpc.N * self.dt)
             rc = fast.prepare()
             if rc:
                 raise RuntimeError(f"RTI kernel failed in preparation (code {rc})")
@@ -449,8 +450,7 @@ class LBNMPC:
         self.mhe.prepare(self._tau_applied)
         t1 = time.perf_counter()
         if advance:
-            self.mpc.advance(self.reference.state(self._t_next + self.mpc.N * self.dt),
-                             self._tau_applied)
+            self.mpc.advance(self._ref_end(self._t_next + self.mpc.N * self.dt), self._tau_applied)
         else:
             xr = self.reference.sample(self._t_next, self.mpc.N, self.dt)
             self.mpc.prepare(xr, self._tau_applied)
@@ -476,7 +476,7 @@ class LBNMPC:
                 and abs(t_next - self._t_planned - self.dt) < 1e-9 and self._fast_ready()):
             # the common case as one native call: feedback and the preparation after it
             y = _as_measurement(y)
-            fast.xref_last[:] = self.reference.state(t_next + self.mpc.N * self.dt)
+            fast.xref_last[:] = self._ref_end(t_next + self.mpc.N * self.dt)
             stage = fast.step(y)
             if stage == DONE:
                 return self._fast_step_command(t, t0)
@@ -498,31 +498,38 @@ class LBNMPC:
         t1 = time.perf_counter()
         if fast.prepare_code:
             raise RuntimeError(f"RTI kernel failed in preparation (code {fast.prepare_code})")
-        tm = fast.times
-        m_fb, c_fb, al, m_pr, c_pr = tm.tolist()
+        m_fb, c_fb, al, m_pr, c_pr = fast.times.tolist()
         est = self.mhe
-        ms, cs = est.solver, self.mpc.solver
-        ms._mark_fed_back(m_fb)
-        cs._mark_fed_back(c_fb)
-        ms._prepared = cs._prepared = True
-        ms.info.prepare_time, cs.info.prepare_time = m_pr, c_pr
+        est.solver._mark_sample(m_fb, m_pr)
+        self.mpc.solver._mark_sample(c_fb, c_pr)
         est.n_samples += 1
         est._rejected_run = est._missing_run = 0
         forces = fast.forces.copy()
+        x_hat, p_hat, tau = fast.results()
         self._f_prev = forces
         self._t_next = self._t_planned = t + self.dt
         fb = (t1 - t0) - (m_pr + c_pr)  # Python before the call + the native feedback
         self._prep_times = {"mhe_prepare": m_pr, "nmpc_prepare": c_pr, "prepare": m_pr + c_pr}
-        cmd = Command(forces=forces, tau=fast.tau.copy(), alpha=fast.p_hat.copy(),
-                      x_hat=fast.x_hat.copy(), saturated=False, timing={
-                          "mhe_feedback": m_fb, "nmpc_feedback": c_fb, "allocation": al,
-                          "feedback": fb, "mhe_prepare": m_pr, "nmpc_prepare": c_pr,
-                          "mhe": m_fb + m_pr, "nmpc": c_fb + c_pr})
+        cmd = Command(forces=forces, tau=tau, alpha=p_hat, x_hat=x_hat, saturated=False, timing={
+            "mhe_feedback": m_fb, "nmpc_feedback": c_fb, "allocation": al, "feedback": fb,
+            "mhe_prepare": m_pr, "nmpc_prepare": c_pr, "mhe": m_fb + m_pr, "nmpc": c_fb + c_pr})
         self.last = cmd
         t2 = time.perf_counter()
         cmd.timing["prepare"] = m_pr + c_pr + (t2 - t1)
         cmd.timing["total"] = t2 - t0
         return cmd
+
+    def _ref_end(self, t: float) -> np.ndarray:
+        """The reference state at ``t`` (the new end of the NMPC horizon), from a block of
+        states sampled ahead on the sample grid (one vectorised call per 64 samples)."""
+        c = self._ref_cache
+        if c is not None:
+            idx = round((t - c[0]) / self.dt)
+            if 0 <= idx < c[1].shape[0] and abs(c[0] + idx * self.dt - t) <= 1e-9:
+                return c[1][idx]
+        block = self.reference.sample(t, 63, self.dt)
+        self._ref_cache = (t, block)
+        return block[0]
 
     # ------------------------------------------------------------------ internals
     def _recover_estimator(self, t: float, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -119,6 +119,12 @@ class NativeStep:
         self.tau = _field(s, "tau")
         self.tau_applied = _field(s, "tau_applied")
         self.xref_last = _field(s, "xref_last")
+        # x_hat (6), p_hat (16), tau (3) are adjacent: one copy returns all three
+        off = _Lb.x_hat.offset
+        assert _Lb.tau.offset == off + 8 * (6 + _MAXP)
+        self._est_block = np.ctypeslib.as_array((ctypes.c_double * (9 + _MAXP)).from_address(
+            ctypes.addressof(s) + off))
+        self._npar = est.nz - 6
         self._t = (ctypes.c_double * 5).from_address(ctypes.addressof(s) + _Lb.t_mhe_fb.offset)
         self.times = np.ctypeslib.as_array(self._t)
         self._fb, self._prep = self.lib.rb_lb_feedback, self.lib.rb_lb_prepare
@@ -181,6 +187,11 @@ class NativeStep:
     def prepare_code(self) -> int:
         """Return code of the preparation run by the last :meth:`step` (0: done)."""
         return self._prep_rc.value
+
+    def results(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Copies of ``(x_hat, p_hat, tau)`` of the last native feedback."""
+        b = self._est_block.copy()
+        return b[:6], b[6:6 + self._npar], b[6 + _MAXP:]
 
     def prepare(self) -> int:
         """Native preparation (the reference moved on by one step: :attr:`xref_last`)."""

@@ -163,7 +163,8 @@ class RtiSolver:
         self._lbx0[:], self._ubx0[:] = -_INF, _INF
         self.lbx = np.full(self._ns, -_INF)
         self.ubx = np.full(self._ns, _INF)
-        self.info = QpInfo()
+        self._info = QpInfo()
+        self._info_native: tuple[float, float] | None = None
         self._prepared = False
         self._pending: tuple[np.ndarray, np.ndarray | None] | None = None
         self._n_failures_py = 0
@@ -189,6 +190,23 @@ class RtiSolver:
         """Failed QPs so far (the shifted previous iterate was kept)."""
         k = self._kernel
         return self._n_failures_py + (int(k.ctx.n_failures) if k is not None else 0)
+
+    @property
+    def info(self) -> QpInfo:
+        """Timings and QP status of the last sample."""
+        if self._info_native is not None:  # the native sample ran: read its status now
+            fb, pr = self._info_native
+            self._info_native = None
+            st = int(self._kernel.ctx.status)  # type: ignore[union-attr]
+            info = self._info
+            info.status, info.iterations, info.ok = st, max(st, 0), st >= 1
+            info.feedback_time, info.prepare_time = fb, pr
+        return self._info
+
+    def _mark_sample(self, feedback_time: float, prepare_time: float) -> None:
+        """The native orchestrator ran this problem's feedback and preparation (its QP
+        status is read from the kernel when :attr:`info` is next asked for)."""
+        self._info_native = (feedback_time, prepare_time)
 
     def _mark_prepared(self, prepare_time: float) -> None:
         """The native orchestrator prepared this problem (roboat.native_step)."""
