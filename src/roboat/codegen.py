@@ -146,8 +146,8 @@ class OcpContext(ctypes.Structure):
                     "dims", "X", "U", "P", "P0", "UP", "Wdu", "H", "g", "JNG", "rN", "G", "gx",
                     "work", "Hd", "gd", "Fx", "JNTd", "lbx0", "ubx0", "lbu", "ubu", "lb", "ub",
                     "act", "Lpre", "frpre", "nfpre", "dx0", "dw", "dxN", "fwork", "iwork",
-                    "xlast", "zero_u")]
-                + [(n, ctypes.c_longlong) for n in ("pending", "status", "n_failures")])
+                    "xlast", "zero_u", "rwork")]
+                + [(n, ctypes.c_longlong) for n in ("pending", "status", "n_failures", "method")])
 
 
 class NativeKernel:
@@ -291,7 +291,11 @@ class NativeKernel:
         self._row_x = self.X.strides[0]
         self._row_p = self.P.strides[0]
         self._row_u = self._U.strides[0]
-        # the one-pointer phases (rb_ocp.h)
+        # the one-pointer phases (rb_ocp.h); problems without an input-rate term can be
+        # solved by the Riccati recursion (rwork)
+        lib.roboat_riccati_size.restype = ctypes.c_longlong
+        self._rwork = (np.zeros(int(lib.roboat_riccati_size()) + 8) if self._wdu is None
+                       else None)
         c = OcpContext()
         c.nx, c.nu, c.N, c.np, c.nfree, c.nw = nx, nu, N, n_p, nfree, nw
         for name, arr in (("dims", self._dims), ("X", self.X), ("U", self._U), ("P", self.P),
@@ -304,44 +308,60 @@ class NativeKernel:
                           ("Lpre", self._Lpre), ("frpre", self._frpre), ("nfpre", self._nfpre),
                           ("dx0", self.dx0), ("dw", self.dw), ("dxN", self.dxN),
                           ("fwork", self._fwork), ("iwork", self._iwork), ("xlast", self._xlast),
-                          ("zero_u", self._zero_u)):
+                          ("zero_u", self._zero_u), ("rwork", self._rwork)):
             setattr(c, name, None if arr is None else ptr(arr))
         self.ctx = c
         self.ctx_ptr = ctypes.addressof(c)
         self.fn_addr: dict[str, int] = {}
-        for name in ("prepare", "feedback", "shift", "mhe_shift"):
+        for name in ("prepare", "feedback", "shift", "mhe_shift", "condense"):
             f = getattr(lib, f"roboat_ocp_{name}")
             f.restype = ctypes.c_int
             f.argtypes = [vp, ctypes.c_int, ctypes.c_int]
             self.fn_addr[name] = ctypes.cast(f, vp).value or 0
         self._ocp_feedback = lib.roboat_ocp_feedback
+        self._ocp_prepare = lib.roboat_ocp_prepare
+        self._ocp_condense = lib.roboat_ocp_condense
+        self._ocp_shift = lib.roboat_ocp_shift
+        self._ocp_mhe_shift = lib.roboat_ocp_mhe_shift
 
     def apply_and_shift(self, pending: bool, fixed_x0: bool, shift: bool,
                         x_last: np.ndarray | None = None) -> None:
-        """Apply the deferred update of the last feedback (``pending``: from :attr:`dw`,
-        :attr:`dx0`) and, with ``shift``, move the horizon one interval on (the last
-        state is ``x_last`` or the model's prediction)."""
+        """Apply the deferred update of the last feedback (``pending``, either QP method)
+        and, with ``shift``, move the horizon one interval on (the last state is
+        ``x_last`` or the model's prediction)."""
+        self.ctx.pending = int(pending)
         if x_last is not None:
             self._xlast[:] = x_last
-        rc = self._shift(*self._sh_head, self._dx0_ptr if fixed_x0 else None, int(pending),
-                         int(shift), self._act_ptr, self._xlast_ptr if x_last is not None else None,
-                         self._work_ptr)
-        if rc:
+        mode = 0 if not shift else (2 if x_last is not None else 1)
+        if self._ocp_shift(self.ctx_ptr, int(fixed_x0), mode):
             raise RuntimeError("RTI kernel: shift failed")
+
+    def prepare(self) -> None:
+        """Linearise and factor the QP for the next feedback: by the Riccati recursion when
+        the problem has no input-rate term and no bound is active in the warm start, else
+        condensed (:meth:`prepare_full`). One native call."""
+        rc = self._ocp_prepare(self.ctx_ptr, 0, 0)
+        if rc != 0:
+            raise RuntimeError(f"RTI kernel failed in preparation (code {rc})")
 
     def prepare_full(self) -> None:
         """Linearise, condense, form the decision-space QP, its bounds and the factor of
         its warm-start free block: one native call."""
-        rc = self._pf(*self._pf_args)
+        rc = self._ocp_condense(self.ctx_ptr, 0, 0)
         if rc != 0:
             raise RuntimeError(f"RTI kernel failed in preparation (code {rc})")
+
+    @property
+    def condensed(self) -> bool:
+        """Whether the QP data (H, G, ...) describe the prepared QP (else it was factored
+        by the Riccati recursion)."""
+        return self.ctx.method == 0
 
     def mhe_shift(self, pending: bool, clear_from: int) -> None:
         """Estimator shift: pending update, arrival prior ``P0[:nx] = X[1]``, prediction past
         the window, shift, and zero the new last stage's parameters from ``clear_from``."""
-        rc = self._mhe_shift(*self._ms_head, int(pending), self._act_ptr, int(clear_from),
-                             self._zero_u_ptr, self._xlast_ptr, self._work_ptr)
-        if rc:
+        self.ctx.pending = int(pending)
+        if self._ocp_mhe_shift(self.ctx_ptr, int(clear_from), 0):
             raise RuntimeError("RTI kernel: estimator shift failed")
 
     def feedback(self, fixed_x0: bool, use_term: bool) -> int:

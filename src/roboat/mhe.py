@@ -218,7 +218,7 @@ class NMHE:
         if tau_measured is not None and self.n_samples:
             self._use_measured_tau(tau_measured)
         xN = s.x[-1]
-        pred = (xN[0], xN[1], xN[2], xN[5])
+        pred = (float(xN[0]), float(xN[1]), float(xN[2]), float(xN[5]))
         vals = [float(v) for v in y[:_NY]]
         # finite and physically possible (positions within 100 km, yaw rate below 10 rad/s)
         ok = [math.isfinite(v) and abs(v) <= lim for v, lim in zip(vals, _RANGE)]

@@ -168,10 +168,23 @@ class RtiSolver:
         self._prepared = False
         self._pending: tuple[np.ndarray, np.ndarray | None] | None = None
         self._n_failures_py = 0
-        self._q: dict[str, np.ndarray] = {}
+        self._q_data: dict[str, np.ndarray] = {}
         self._q_native: dict[str, np.ndarray] | None = None
         self._sense = np.zeros(self._nw, dtype=np.int32)
         self._A0 = np.zeros((0, self._nw))
+
+    @property
+    def _q(self) -> dict[str, np.ndarray]:
+        """The prepared QP's data (condensed: a problem prepared by the native Riccati
+        recursion is condensed now, which gives the same QP)."""
+        k = self._kernel
+        if k is not None and self._prepared and not k.condensed:
+            k.prepare_full()
+        return self._q_data
+
+    @_q.setter
+    def _q(self, value: dict[str, np.ndarray]) -> None:
+        self._q_data = value
 
     @property
     def _native_pending(self) -> bool:
@@ -257,7 +270,7 @@ class RtiSolver:
         if self._kernel is not None:
             if self._q_native is None:
                 self._q_native = self._qp_views()
-            self._kernel.prepare_full()
+            self._kernel.prepare()
             self._q = self._q_native
             if self._ns:  # fancy-indexed blocks are copies: refresh them
                 self._q.update(self._qp_views())

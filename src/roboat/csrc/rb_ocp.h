@@ -20,9 +20,13 @@ typedef struct rb_ocp {
   double *dx0, *dw, *dxN, *fwork;
   int* iwork;
   double *xlast, *zero_u;
+  /* Riccati factorisation (problems without an input-rate term; NULL: never used) */
+  double* rwork;
   /* state: an update of the iterate deferred to the next shift; last QP status;
    * failed QPs so far */
   long long pending, status, n_failures;
+  /* how the QP was prepared: 0 condensed (G, H), 1 Riccati (rwork) */
+  long long method;
 } rb_ocp;
 
 /* every phase has this signature (unused ints are ignored) */

@@ -1,0 +1,98 @@
+"""The native kernel's Riccati path solves the same QP as the condensed active-set path.
+
+Problems without an input-rate term (the NMHE; the NMPC with the paper's weights) are
+prepared by a backward Riccati recursion when no bound is active in the warm start; a
+minimiser that violates a bound falls back to the condensed QP. Both must give the same
+step, and the same iterate after the deferred update.
+"""
+
+import numpy as np
+import pytest
+
+from roboat.mhe import NMHE
+from roboat.nmpc import NMPC
+
+NOISE = (0.0, 0.0, 0.0, 0.02, 0.02, 0.02)
+
+CASES = {
+    "mhe_noise": lambda: NMHE(process_noise=NOISE),
+    "mhe_exact_model": lambda: NMHE(),
+    "mhe_frozen_alpha": lambda: NMHE(process_noise=NOISE, fixed_params=True),
+    "mhe_trans_yaw": lambda: NMHE(process_noise=NOISE, learn="alpha_trans_yaw"),
+    "nmpc_paper": lambda: NMPC(weights="paper", input_reference="zero"),
+}
+
+
+def _random_problem(est, seed: int) -> None:
+    s = est.solver
+    rng = np.random.default_rng(seed)
+    s.discard_pending()
+    s.x = rng.normal(scale=0.3, size=s.x.shape)
+    s.x[:, 6:] = rng.uniform(0.8, 2.5)
+    if s.u.size:
+        s.u = rng.normal(scale=0.01 if isinstance(est, NMHE) else 5.0, size=s.u.shape)
+    p = np.abs(rng.normal(size=s.p.shape))
+    if isinstance(est, NMHE):
+        p[:, 4:8] = est.w_meas  # every sample measured
+    s.p = p
+    if s.p0.size:
+        s.p0 = np.concatenate([s.x[0] + rng.normal(scale=0.1, size=s.x.shape[1]),
+                               np.abs(rng.normal(size=s.x.shape[1])) + 0.1])
+
+
+def _step(est, seed: int, method: str, x0=None):
+    _random_problem(est, seed)
+    s = est.solver
+    k = s._kernel
+    if method == "riccati":
+        s.prepare()
+    else:
+        k.prepare_full()
+        s._prepared = True
+    used = "riccati" if not k.condensed else "condensed"
+    pl = s.p[-1].copy()
+    pl[:4] += 0.05  # the newest measurement arrives
+    s.feedback(x0=x0, p_last=pl if x0 is None else None)
+    assert s.info.ok
+    x, u = s.iterate()
+    return used, x.copy(), u.copy(), k.condensed
+
+
+@pytest.mark.parametrize("name", list(CASES))
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_riccati_step_equals_condensed(name, seed):
+    a, b = CASES[name](), CASES[name]()
+    x0 = None
+    if isinstance(a, NMPC):
+        x0 = np.concatenate([np.random.default_rng(seed + 10).normal(scale=0.3, size=6), [1.7]])
+    used, xa, ua, cond_after = _step(a, seed, "riccati", x0)
+    assert used == "riccati"
+    _, xb, ub, _ = _step(b, seed, "condensed", x0)
+    scale = max(1.0, np.abs(xb).max())
+    np.testing.assert_allclose(xa, xb, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(ua, ub, rtol=0, atol=1e-9 * max(1.0, np.abs(ub).max(initial=0.0)))
+
+
+def test_violated_bound_falls_back_to_the_condensed_qp():
+    """Tight disturbance bounds: the Riccati minimiser violates them, the condensed
+    active-set QP takes over at feedback and gives the bounded step."""
+    a, b = NMHE(process_noise=NOISE), NMHE(process_noise=NOISE)
+    for est in (a, b):
+        est.solver.lbu = -1e-4 * np.ones(3)
+        est.solver.ubu = 1e-4 * np.ones(3)
+    used, xa, ua, cond_after = _step(a, 3, "riccati")
+    assert used == "riccati" and cond_after  # prepared by Riccati, solved condensed
+    _, xb, ub, _ = _step(b, 3, "condensed")
+    assert np.abs(ua).max() <= 1e-4 + 1e-12
+    assert np.abs(ua).max() >= 1e-4 - 1e-12  # a bound is active
+    np.testing.assert_allclose(xa, xb, rtol=0, atol=1e-9 * max(1.0, np.abs(xb).max()))
+    np.testing.assert_allclose(ua, ub, rtol=0, atol=1e-12)
+
+
+def test_active_warm_start_prepares_condensed():
+    est = NMHE(process_noise=NOISE)
+    _random_problem(est, 4)
+    k = est.solver._kernel
+    k.act[10] = 1  # the last QP ended with a bound active
+    est.solver.prepare()
+    assert k.condensed
