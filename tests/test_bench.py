@@ -23,3 +23,20 @@ def test_bench_cli_json(capsys):
     assert main(["bench", "--steps", "50", "--ipopt-samples", "0", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["lbnmpc_L3"]["total"]["n"] == 50
+
+
+def test_acados_peer_failure_is_reported_not_raised():
+    """An interpreter without acados gives a one-line reason in the report."""
+    import sys
+
+    from roboat.bench import _acados_peer
+    from roboat.peers import script
+
+    assert script("acados_peer.py").is_file()  # installed with the package
+    msg = _acados_peer(sys.executable, 100)
+    assert isinstance(msg, str) and msg.startswith("failed")
+
+
+def test_bench_cli_rejects_a_missing_acados_interpreter(capsys):
+    assert main(["bench", "--steps", "50", "--acados-python", "/no/such/python"]) == 2
+    assert "--acados-python" in capsys.readouterr().err

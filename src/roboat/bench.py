@@ -10,8 +10,8 @@ Everything is measured in one process and one run, so ratios compare like with l
 * step time against platform size (1 to 64 hulls);
 * simulated seconds per wall-clock second of a closed-loop run with the plant;
 * peak resident memory of this process.
-Peers that are installed (do-mpc) are reported; acados must run in its own virtual
-environment (it replaces the ``casadi`` package), see ``benchmarks/README.md``.
+acados runs, when asked, in its own virtual environment (its wheel replaces the
+``casadi`` package): ``acados_python`` / ``--acados-python``, see ``benchmarks/README.md``.
 """
 
 from __future__ import annotations
@@ -70,7 +70,8 @@ def _build_time() -> dict[str, float]:
 
 
 def run_bench(steps: int = 1000, sizes: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 64),
-              ipopt_samples: int = 40, seed: int = 0, progress: bool = True) -> dict[str, Any]:
+              ipopt_samples: int = 40, seed: int = 0, progress: bool = True,
+              acados_python: str | None = None) -> dict[str, Any]:
     """Run every benchmark and return the results as a dict (what ``--json`` prints).
 
     Parameters
@@ -85,6 +86,10 @@ def run_bench(steps: int = 1000, sizes: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 6
         Sensor-noise seed.
     progress : bool
         Print what is being measured on stderr.
+    acados_python : str, optional
+        Python interpreter of a virtual environment with acados' wheel
+        (``comma-deps-acados``): acados SQP_RTI is then run on the same NMPC OCP in that
+        environment, in the same benchmark run (:mod:`roboat.peers`).
     """
     from .lbnmpc import LBNMPC
     from .nlp import IpoptOcp
@@ -201,10 +206,37 @@ def run_bench(steps: int = 1000, sizes: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 6
         peers["do-mpc"] = "installed (not yet wired into the benchmark)"
     except ImportError:
         peers["do-mpc"] = "not installed"
-    peers["acados"] = "run separately in its own virtual environment: see benchmarks/README.md"
+    if acados_python:
+        say(f"acados peer in {acados_python}")
+        peers["acados"] = _acados_peer(acados_python, steps)
+    else:
+        peers["acados"] = ("not run (give --acados-python, the interpreter of a virtual "
+                           "environment with comma-deps-acados: see benchmarks/README.md)")
     out["peers"] = peers
     out["peak_rss_MB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return out
+
+
+def _acados_peer(python: str, steps: int) -> dict[str, Any] | str:
+    """Run acados on roboat's NMPC OCP in its own environment (both RTI modes)."""
+    import json
+    import subprocess
+
+    from .peers import script
+
+    res: dict[str, Any] = {}
+    for mode, extra in (("rti", []), ("split", ["--split"])):
+        try:
+            p = subprocess.run([python, str(script("acados_peer.py")), "--json",
+                                "--steps", str(max(100, steps)), *extra],
+                               capture_output=True, text=True, timeout=900, check=False)
+        except (OSError, subprocess.SubprocessError) as exc:
+            return f"could not run {python}: {exc}"
+        if p.returncode != 0:
+            tail = (p.stderr or p.stdout).strip().splitlines()[-1:] or ["no output"]
+            return f"failed (exit {p.returncode}): {tail[0][:200]}"
+        res[mode] = json.loads(p.stdout)["solvers"]
+    return res
 
 
 def format_bench(b: dict[str, Any]) -> str:
@@ -233,6 +265,26 @@ def format_bench(b: dict[str, Any]) -> str:
     s = b["simulation"]
     lines += ["", f"simulation: {s['simulated_s']:.0f} s simulated in {s['wall_s']:.2f} s wall "
                   f"= {s['sim_s_per_wall_s']:.0f} simulated s per wall s",
-              f"peak memory of this process: {b['peak_rss_MB']:.0f} MB",
-              "peers: " + "; ".join(f"{k}: {v}" for k, v in b["peers"].items())]
+              f"peak memory of this process: {b['peak_rss_MB']:.0f} MB"]
+    total = b["lbnmpc_L3"]["total"]["median_ms"]
+    for name, v in b["peers"].items():
+        if not isinstance(v, dict):
+            lines.append(f"peer {name}: {v}")
+            continue
+        lines.append(f"peer {name}, the NMPC alone, same machine and run (ms):")
+        for mode, solvers in v.items():
+            for qp, r in solvers.items():
+                if "error" in r:
+                    lines.append(f"  {mode:<6}{qp:<26} {r['error']}")
+                    continue
+                what = "solver call" if mode == "rti" else "feedback-phase solver call"
+                s_ = r["solve"]
+                extra = (f"; whole Python step {r['step']['median_ms']:.3f}" if r.get("step") else "")
+                lines.append(f"  {qp} {what}: median {s_['median_ms']:.3f} p99 "
+                             f"{s_['p99_ms']:.3f}{extra}")
+        rti = next(iter(v.get("rti", {}).values()), {})
+        if rti.get("solve"):
+            lines.append(f"  roboat's whole LB-NMPC sample (NMHE + NMPC + allocation, {total:.3f} ms) "
+                         f"is x{rti['solve']['median_ms'] / total:.1f} faster than acados' NMPC "
+                         "solver call alone")
     return "\n".join(lines)

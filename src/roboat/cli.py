@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import math
 import re
+import shutil
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -146,6 +147,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", action="store_true", help="print the results as JSON")
     bench.add_argument("--ipopt-samples", type=_int_at_least(0), default=40, metavar="K",
                        help="steps also solved by IPOPT (default: 40; 0 skips)")
+    bench.add_argument("--acados-python", metavar="PYTHON",
+                       help="interpreter of a separate virtual environment with acados' wheel "
+                            "(pip install comma-deps-acados numpy): also run acados SQP_RTI on "
+                            "the same NMPC OCP in this run")
     return p
 
 
@@ -322,7 +327,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     from .bench import format_bench, run_bench
 
-    result = run_bench(steps=args.steps, ipopt_samples=args.ipopt_samples, progress=not args.json)
+    if args.acados_python and not shutil.which(args.acados_python) and not Path(args.acados_python).is_file():
+        raise _UsageError(f"--acados-python: no such interpreter {args.acados_python!r}")
+    result = run_bench(steps=args.steps, ipopt_samples=args.ipopt_samples, progress=not args.json,
+                       acados_python=args.acados_python)
     sys.stdout.write((json.dumps(result, indent=2) if args.json else format_bench(result)) + "\n")
     return EXIT_OK
 

@@ -5,7 +5,7 @@ so it must never go into roboat's environment::
 
     python3 -m venv /tmp/acados-venv
     /tmp/acados-venv/bin/pip install comma-deps-acados numpy
-    /tmp/acados-venv/bin/python benchmarks/acados_peer.py [--steps 1000] [--split] [--json]
+    /tmp/acados-venv/bin/python src/roboat/peers/acados_peer.py [--steps 1000] [--split] [--json]
         [--qp-solver all | PARTIAL_CONDENSING_HPIPM,FULL_CONDENSING_QPOASES,...]
 
 Does not import roboat and downloads nothing: it sets ``ACADOS_SOURCE_DIR`` to
