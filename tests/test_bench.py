@@ -40,3 +40,12 @@ def test_acados_peer_failure_is_reported_not_raised():
 def test_bench_cli_rejects_a_missing_acados_interpreter(capsys):
     assert main(["bench", "--steps", "50", "--acados-python", "/no/such/python"]) == 2
     assert "--acados-python" in capsys.readouterr().err
+
+
+def test_acados_available_says_why_not():
+    import sys
+
+    from roboat.bench import acados_available
+
+    msg = acados_available(sys.executable)  # roboat's own environment has no acados
+    assert msg is not None and "acados" in msg

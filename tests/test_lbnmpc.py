@@ -120,3 +120,20 @@ def test_large_platforms_get_bounds_that_fit_them():
     assert m["completed"] and m["nonfinite_commands"] == 0
     assert res.error[res.t > 60].mean() < 0.1
     assert 10.0 < m["alpha_mean_last"] < 32.0
+
+
+@pytest.mark.parametrize("kw, field", [
+    (dict(native_sample="no"), "native_sample"), (dict(compiled="no"), "compiled"),
+    (dict(freeze_alpha=1), "freeze_alpha"), (dict(tau_max=[1.0, 2.0]), "tau_max"),
+    (dict(integrator_steps=0), "integrator_steps"), (dict(alpha_arrival_var=-1.0), "alpha_arrival_var"),
+    (dict(current_arrival_var=-1.0), "current_arrival_var"), (dict(alpha0=20.0), "alpha0"),
+])
+def test_bad_options_name_the_field(kw, field):
+    with pytest.raises(ValueError, match=field):
+        LBNMPC(Platform.from_shape("single"), Racetrack(), **kw)
+
+
+def test_non_numeric_measurement_is_a_clear_error():
+    ctrl = LBNMPC(Platform.from_shape("single"), Racetrack())
+    with pytest.raises(ValueError, match="measurement y must be numbers"):
+        ctrl.step(0.0, "abc")

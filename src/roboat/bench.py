@@ -225,7 +225,7 @@ def _acados_peer(python: str, steps: int) -> dict[str, Any] | str:
     from .peers import script
 
     res: dict[str, Any] = {}
-    for mode, extra in (("rti", []), ("split", ["--split"])):
+    for mode, extra in (("rti", []), ("split", ["--split"])):  # (checked by acados_available)
         try:
             p = subprocess.run([python, str(script("acados_peer.py")), "--json",
                                 "--steps", str(max(100, steps)), *extra],
@@ -237,6 +237,24 @@ def _acados_peer(python: str, steps: int) -> dict[str, Any] | str:
             return f"failed (exit {p.returncode}): {tail[0][:200]}"
         res[mode] = json.loads(p.stdout)["solvers"]
     return res
+
+
+def acados_available(python: str) -> str | None:
+    """None if ``python`` can import acados' wheel, else why not (one line)."""
+    import subprocess
+
+    code = ("import importlib.util, sys; import numpy; "
+            "sys.exit(0 if importlib.util.find_spec('acados') else 3)")
+    try:
+        p = subprocess.run([python, "-c", code], capture_output=True, text=True, timeout=120)
+    except (OSError, subprocess.SubprocessError) as exc:
+        return f"cannot run {python!r}: {exc}"
+    if p.returncode == 3:
+        return f"{python!r} has no acados: pip install comma-deps-acados numpy in that environment"
+    if p.returncode != 0:
+        tail = (p.stderr or p.stdout).strip().splitlines()[-1:] or ["no output"]
+        return f"{python!r} cannot run the peer: {tail[0][:160]}"
+    return None
 
 
 def format_bench(b: dict[str, Any]) -> str:
@@ -277,9 +295,15 @@ def format_bench(b: dict[str, Any]) -> str:
                 if "error" in r:
                     lines.append(f"  {mode:<6}{qp:<26} {r['error']}")
                     continue
-                what = "solver call" if mode == "rti" else "feedback-phase solver call"
                 s_ = r["solve"]
-                extra = (f"; whole Python step {r['step']['median_ms']:.3f}" if r.get("step") else "")
+                if mode == "rti":
+                    what = "SQP_RTI solver call"
+                    extra = (f"; whole Python step (set() calls, solve, get) "
+                             f"{r['step']['median_ms']:.3f}" if r.get("step") else "")
+                else:
+                    what = "split RTI, feedback-phase solver call"
+                    extra = "".join(f"; Python {k} step {r[k]['median_ms']:.3f}"
+                                    for k in ("feedback", "prepare") if r.get(k))
                 lines.append(f"  {qp} {what}: median {s_['median_ms']:.3f} p99 "
                              f"{s_['p99_ms']:.3f}{extra}")
         rti = next(iter(v.get("rti", {}).values()), {})

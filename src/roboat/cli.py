@@ -327,8 +327,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     from .bench import format_bench, run_bench
 
-    if args.acados_python and not shutil.which(args.acados_python) and not Path(args.acados_python).is_file():
-        raise _UsageError(f"--acados-python: no such interpreter {args.acados_python!r}")
+    if args.acados_python:
+        from .bench import acados_available
+
+        if not shutil.which(args.acados_python) and not Path(args.acados_python).is_file():
+            raise _UsageError(f"--acados-python: no such interpreter {args.acados_python!r}")
+        why = acados_available(args.acados_python)
+        if why:
+            raise _UsageError(f"--acados-python: {why}")
     result = run_bench(steps=args.steps, ipopt_samples=args.ipopt_samples, progress=not args.json,
                        acados_python=args.acados_python)
     sys.stdout.write((json.dumps(result, indent=2) if args.json else format_bench(result)) + "\n")

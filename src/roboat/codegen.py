@@ -33,6 +33,8 @@ _CSRC = Path(__file__).with_name("csrc")
 _KERNEL = _CSRC / "rti_kernel.c"
 _HEADER = _CSRC / "rb_ocp.h"
 _warned = False
+builds = 0
+"""Native libraries compiled by this process (cache misses)."""
 
 
 class KernelUnavailable(RuntimeError):
@@ -98,6 +100,8 @@ def _compile_cached(tag: str, key_text: str, write_source, timeout: float) -> Pa
                 subprocess.run([cc, *flags, str(src), "-o", str(out), "-lm"], check=True,
                                capture_output=True, timeout=timeout)
                 os.replace(out, so)  # atomic: concurrent builders never see half a file
+                global builds
+                builds += 1
                 return so
         except (OSError, subprocess.SubprocessError) as exc:
             err = getattr(exc, "stderr", b"") or b""

@@ -167,6 +167,22 @@ def _progress_printer(total: int, stream: Any = sys.stderr) -> Callable[[str], N
     return tick
 
 
+def _warm_kernels(controllers: Sequence[str], progress: bool) -> None:
+    """Construct each controller once in this process: the native kernels are compiled
+    into the cache on first use (seconds), so the workers only load them."""
+    from . import codegen
+
+    before = codegen.builds
+    t0 = time.perf_counter()
+    ref, pf = Racetrack(), Platform.from_shape("L3")
+    for c in controllers:
+        _controller(CONTROLLERS[c], pf, ref)
+    if progress and codegen.builds > before:
+        print(f"roboat paper: built {codegen.builds - before} native kernels for this CPU in "
+              f"{time.perf_counter() - t0:.1f} s (first use; cached in {codegen.cache_dir()})",
+              file=sys.stderr, flush=True)
+
+
 def run_paper(reps: int = 10, seed: int = 0, out: str | Path = "paper_out", progress: bool = True,
               quick: bool = False, controllers: Sequence[str] | None = None,
               configs: Sequence[str] = CONFIGS, workers: int | None = None,
@@ -216,8 +232,9 @@ def run_paper(reps: int = 10, seed: int = 0, out: str | Path = "paper_out", prog
     outdir.mkdir(parents=True, exist_ok=True)
     tasks = [(cfg, ctl, seed + r, duration) for cfg in configs for ctl in controllers for r in range(int(reps))]
     workers = workers or min(4, os.cpu_count() or 1)
-    tick = _progress_printer(len(tasks)) if progress else (lambda label: None)
     t0 = time.perf_counter()
+    _warm_kernels(controllers, progress)  # build (or find) the native kernels once, here
+    tick = _progress_printer(len(tasks)) if progress else (lambda label: None)
     results: dict[tuple[str, str], list[RunResult]] = {}
     failures: list[dict[str, Any]] = []
 

@@ -58,7 +58,11 @@ same accuracy as adding 0.005 on the pose (0.0341 vs 0.0340 m) with a 3x smaller
 
 def _as_measurement(y: np.ndarray) -> np.ndarray:
     if type(y) is not np.ndarray or y.dtype != np.float64 or y.ndim != 1:
-        y = np.asarray(y, dtype=float).reshape(-1)
+        try:
+            y = np.asarray(y, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise ValueError("measurement y must be numbers [E, N, psi, r, tau_u, tau_v, tau_r] "
+                             f"(got {y!r:.80})") from None
     if y.shape[0] < 4:
         raise ValueError(f"measurement y must have at least 4 entries [E, N, psi, r] (got {y.shape[0]})")
     return y
@@ -153,6 +157,18 @@ class LBNMPC:
             raise ValueError(f"dt must be a number of seconds > 0 (got {dt!r})")
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
             raise ValueError(f"horizon must be an integer >= 1 (got {horizon!r})")
+        for name, flag in (("freeze_alpha", freeze_alpha), ("compiled", compiled),
+                           ("estimate_current", estimate_current),
+                           ("detect_failures", detect_failures), ("native_sample", native_sample)):
+            if not isinstance(flag, (bool, np.bool_)):
+                raise ValueError(f"{name} must be True or False (got {flag!r})")
+        if (isinstance(integrator_steps, bool) or not isinstance(integrator_steps, (int, np.integer))
+                or integrator_steps < 1):
+            raise ValueError(f"integrator_steps must be an integer >= 1 (got {integrator_steps!r})")
+        if not (isinstance(current_arrival_var, (int, float)) and not isinstance(current_arrival_var, bool)
+                and math.isfinite(current_arrival_var) and current_arrival_var > 0):
+            raise ValueError(f"current_arrival_var must be a number > 0 ((m/s)^2 per sample) "
+                             f"(got {current_arrival_var!r})")
         self.platform = platform
         self.reference = reference
         self.dt = float(dt)
@@ -168,6 +184,26 @@ class LBNMPC:
             if tau_max != "auto":
                 raise ValueError(f"tau_max must be 'auto', a number or 3 numbers (got {tau_max!r})")
             tau_max = _auto_tau_max(platform)
+        else:
+            try:
+                tm = np.asarray(tau_max, dtype=float)
+            except (TypeError, ValueError):
+                tm = np.zeros(0)
+            if tm.shape not in ((), (3,)):
+                raise ValueError(f"tau_max must be 'auto', a number or 3 numbers (got {tau_max!r})")
+        arrival = None
+        if alpha_arrival_var is not None:
+            try:
+                arrival = np.atleast_1d(np.asarray(alpha_arrival_var, dtype=float)).ravel()
+            except (TypeError, ValueError):
+                arrival = np.zeros(0)
+            if arrival.size == 1:
+                arrival = np.full(pset.n_model, arrival[0])
+            if arrival.size != pset.n_model or not np.all(arrival > 0) or not np.all(np.isfinite(arrival)):
+                raise ValueError(f"alpha_arrival_var must be a number or {pset.n_model} numbers > 0 "
+                                 f"for {', '.join(pset.names[:pset.n_model])} (got {alpha_arrival_var!r})")
+            if estimate_current:
+                arrival = np.concatenate([arrival, [current_arrival_var, current_arrival_var]])
         if estimate_current:
             pset = pset.with_current(arrival_var=current_arrival_var)
         learn = pset  # type: ignore[assignment]
@@ -177,8 +213,7 @@ class LBNMPC:
         self.mhe = NMHE(platform.hull, N=horizon if mhe_horizon is None else mhe_horizon, Ts=dt, learn=learn, sigma=sigma,
                         process_noise=process_noise, p_init=p_init, fixed_params=freeze_alpha,
                         integrator_steps=integrator_steps,
-                        param_arrival_var=None if alpha_arrival_var is None
-                        else np.atleast_1d(np.asarray(alpha_arrival_var, dtype=float)),
+                        param_arrival_var=arrival,
                         compiled=compiled)
         self.mpc = NMPC(platform.hull, N=horizon, Ts=dt, learn=learn, weights=weights,
                         input_reference=input_reference, tau_max=tau_max, area=area,
@@ -514,10 +549,20 @@ class LBNMPC:
             "mhe_feedback": m_fb, "nmpc_feedback": c_fb, "allocation": al, "feedback": fb,
             "mhe_prepare": m_pr, "nmpc_prepare": c_pr, "mhe": m_fb + m_pr, "nmpc": c_fb + c_pr})
         self.last = cmd
+        self._ref_prefetch(self._t_next + self.dt + self.mpc.N * self.dt)  # off the latency path
         t2 = time.perf_counter()
         cmd.timing["prepare"] = m_pr + c_pr + (t2 - t1)
         cmd.timing["total"] = t2 - t0
         return cmd
+
+    def _ref_prefetch(self, t: float) -> None:
+        """Sample the next block of reference states now if ``t`` is not in the block."""
+        c = self._ref_cache
+        if c is not None:
+            idx = round((t - c[0]) / self.dt)
+            if 0 <= idx < c[1].shape[0] and abs(c[0] + idx * self.dt - t) <= 1e-9:
+                return
+        self._ref_cache = (t, self.reference.sample(t, 63, self.dt))
 
     def _ref_end(self, t: float) -> np.ndarray:
         """The reference state at ``t`` (the new end of the NMPC horizon), from a block of

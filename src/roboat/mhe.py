@@ -105,8 +105,9 @@ class NMHE:
                              f"entries (got {self.p_init})")
         lo, hi = np.asarray(self.pset.lower), np.asarray(self.pset.upper)
         if np.any(~(self.p_init >= lo)) or np.any(~(self.p_init <= hi)):
-            raise ValueError(f"alpha0 (initial {', '.join(self.pset.names)}) must lie within "
-                             f"[{lo.tolist()}, {hi.tolist()}] (got {self.p_init.tolist()})")
+            within = ", ".join(f"{n} in [{a:g}, {b:g}]" for n, a, b in zip(self.pset.names, lo, hi))
+            raise ValueError(f"alpha0 (initial {', '.join(self.pset.names)}) must lie within: "
+                             f"{within} (got {self.p_init.tolist()})")
         self.fixed_params = bool(fixed_params)
         if process_noise is None:
             self.process_noise, self._w_idx = None, np.zeros(0, dtype=int)
