@@ -104,3 +104,70 @@ def test_native_sample_hands_non_finite_values_to_python(where):
         out.append((np.array(forces), ctrl.solver_failures))
     np.testing.assert_allclose(out[0][0], out[1][0], rtol=0, atol=1e-8)
     assert out[0][1] == out[1][1] >= 1
+
+
+def _loop(ctrl, pf, ref, steps, hook=None, seed=4):
+    plant = Plant(pf, x0=np.array([*ref.start_pose, 0.0, 0.0, 0.0]))
+    sens = Sensors(seed=seed)
+    tau_prev = np.zeros(3)
+    out = []
+    for k in range(steps):
+        if hook is not None:
+            hook(k, ctrl)
+        cmd = ctrl.step(k * 0.2, np.concatenate([sens.measure(plant.x), tau_prev]))
+        out.append(cmd.forces)
+        tau_prev = pf.B @ plant.advance(cmd.forces, 0.2)
+    return np.array(out)
+
+
+def test_changed_gates_reach_the_native_sample():
+    """Gating settings changed mid-run apply to the native sample too."""
+    ref, pf = Racetrack(), Platform.from_shape("L3")
+
+    def tighten(k, ctrl):
+        if k == 20:
+            ctrl.mhe.gates = (0.02, 0.02, 0.005)
+
+    res = []
+    for native in (True, False):
+        ctrl = LBNMPC(pf, ref, native_sample=native)
+        f = _loop(ctrl, pf, ref, 60, tighten)
+        res.append((f, ctrl.rejected_measurements))
+    assert res[0][1] == res[1][1] > 0
+    np.testing.assert_allclose(res[0][0], res[1][0], rtol=0, atol=1e-8)
+
+
+def test_new_reference_takes_effect_at_once():
+    """Assigning another reference: the next preparation's horizon ends on it."""
+    ref, pf = Racetrack(), Platform.from_shape("single")
+    other = Racetrack(straight=0.5, radius=1.0)  # already turning where ref is straight
+    for native in (True, False):
+        ctrl = LBNMPC(pf, ref, native_sample=native)
+        _loop(ctrl, pf, ref, 10)
+        ctrl.reference = other
+        _loop(ctrl, pf, ref, 1)  # sample 0 of a second loop: t = 0 jumps back, then prepares
+        t_end = ctrl._t_planned + ctrl.mpc.N * ctrl.dt
+        np.testing.assert_allclose(ctrl.mpc.solver.p[-1, :2], other.state(t_end)[:2], atol=1e-9)
+        _loop(ctrl, pf, ref, 3)
+        t_end = ctrl._t_planned + ctrl.mpc.N * ctrl.dt
+        np.testing.assert_allclose(ctrl.mpc.solver.p[-1, :2], other.state(t_end)[:2], atol=1e-9)
+
+
+def test_too_many_thrusters_for_the_native_sample_fall_back_to_python(monkeypatch):
+    import roboat.native_step as ns
+
+    ref, pf = Racetrack(), Platform.from_shape("L3")
+
+    def fail(k, ctrl):
+        if k == 15:
+            monkeypatch.setattr(ns, "_MAXM", 4)  # the platform now exceeds the native limit
+            ctrl.fail_thruster(2)
+
+    a = LBNMPC(pf, ref)
+    fa = _loop(a, pf, ref, 40, fail)
+    monkeypatch.setattr(ns, "_MAXM", 512)
+    assert a._fast is None
+    b = LBNMPC(pf, ref, native_sample=False)
+    fb = _loop(b, pf, ref, 40, lambda k, c: c.fail_thruster(2) if k == 15 else None)
+    np.testing.assert_allclose(fa, fb, rtol=0, atol=1e-8)
+    assert a.solver_failures == b.solver_failures

@@ -96,3 +96,33 @@ def test_active_warm_start_prepares_condensed():
     k.act[10] = 1  # the last QP ended with a bound active
     est.solver.prepare()
     assert k.condensed
+
+
+def test_model_evaluations_between_prepare_and_feedback_leave_the_qp_alone():
+    a, b = NMHE(process_noise=NOISE), NMHE(process_noise=NOISE)
+    for est in (a, b):
+        _random_problem(est, 5)
+        est.solver.prepare()
+    s = a.solver
+    s.dynamics(s.x[3], np.zeros(3), s.p[3])  # public evaluations use their own scratch
+    s.terminal_residual(s.x[-1], s.p[-1])
+    for est in (a, b):
+        pl = est.solver.p[-1].copy()
+        pl[:4] += 0.05
+        est.solver.feedback(p_last=pl)
+    np.testing.assert_array_equal(a.solver.iterate()[0], b.solver.iterate()[0])
+
+
+def test_soft_bounds_without_rate_penalty_match_the_vm():
+    """Soft state bounds are solved by DAQP on the condensed QP (never by Riccati)."""
+    from roboat import Platform, Racetrack
+    from roboat.lbnmpc import LBNMPC
+    from roboat.sim import Plant, Sensors, run_closed_loop
+
+    ref, pf = Racetrack(), Platform.from_shape("single")
+    runs = []
+    for compiled in (True, False):
+        plant = Plant(pf, x0=np.array([*ref.start_pose, 0, 0, 0]))
+        ctrl = LBNMPC(pf, ref, compiled=compiled, weights="paper", speed_limits=(0.12, 0.05, 0.05))
+        runs.append(run_closed_loop(plant, Sensors(seed=3), ctrl, ref, 10.0))
+    np.testing.assert_allclose(runs[0].forces, runs[1].forces, atol=1e-7)

@@ -78,13 +78,27 @@ def _machine_signature() -> str:
     return "|".join(sig)
 
 
+_CC_VERSION: dict[str, str] = {}
+
+
+def _compiler_version(cc: str) -> str:
+    """``cc --version`` (first line), once per process: part of the cache key."""
+    if cc not in _CC_VERSION:
+        try:
+            out = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=60)
+            _CC_VERSION[cc] = (out.stdout or out.stderr).splitlines()[0] if (out.stdout or out.stderr) else ""
+        except (OSError, subprocess.SubprocessError):
+            _CC_VERSION[cc] = ""
+    return _CC_VERSION[cc]
+
+
 def _compile_cached(tag: str, key_text: str, write_source, timeout: float) -> Path:  # noqa: ANN001
     """The cached library for ``key_text``, compiled from ``write_source(tmpdir) -> path``
     if missing: first for this CPU (``-march=native``), then portable if that fails."""
     cc = _compiler()
     if cc is None:
         raise KernelUnavailable("no C compiler found")
-    blob = key_text + "|".join(_FLAGS + _NATIVE) + cc + _machine_signature()
+    blob = key_text + "|".join(_FLAGS + _NATIVE) + cc + _compiler_version(cc) + _machine_signature()
     key = hashlib.sha256(blob.encode()).hexdigest()[:20]
     d = cache_dir()
     so = d / f"roboat_{tag}_{key}.so"
@@ -176,7 +190,8 @@ class NativeKernel:
     """
 
     def __init__(self, stage: ca.Function, term: ca.Function, init: ca.Function | None,
-                 dims: tuple[int, ...], du_weight: np.ndarray | None, tag: str):
+                 dims: tuple[int, ...], du_weight: np.ndarray | None, tag: str,
+                 riccati: bool = True):
         funcs = [stage, term] + ([init] if init is not None else [])
         self.path = _build(funcs, init is not None, tag, tuple(int(v) for v in dims))
         try:
@@ -194,6 +209,7 @@ class NativeKernel:
         lib.roboat_work_size.argtypes = [vp]
         nwork = int(lib.roboat_work_size(self._dims.ctypes.data))
         self._work = np.zeros(nwork + 16)
+        self._scratch = np.zeros(nwork + 16)  # for dynamics()/terminal(): never the QP's work
         self._fwork = np.zeros(nw * nw + 4 * nw + nrN + nwork + 16)
         self._iwork = np.zeros(2 * nw + 4, dtype=np.int32)
         # problem data owned here (fixed addresses)
@@ -291,6 +307,7 @@ class NativeKernel:
             f.argtypes = [vp] * nargs
         self._dyn, self._term = lib.roboat_dyn, lib.roboat_term
         self._zero_u_ptr = ptr(self._zero_u)
+        self._scratch_ptr = ptr(self._scratch)
         self._xn_ptr = ptr(self._xn)
         self._row_x = self.X.strides[0]
         self._row_p = self.P.strides[0]
@@ -298,8 +315,8 @@ class NativeKernel:
         # the one-pointer phases (rb_ocp.h); problems without an input-rate term can be
         # solved by the Riccati recursion (rwork)
         lib.roboat_riccati_size.restype = ctypes.c_longlong
-        self._rwork = (np.zeros(int(lib.roboat_riccati_size()) + 8) if self._wdu is None
-                       else None)
+        self._rwork = (np.zeros(int(lib.roboat_riccati_size()) + 8)
+                       if riccati and self._wdu is None else None)
         c = OcpContext()
         c.nx, c.nu, c.N, c.np, c.nfree, c.nw = nx, nu, N, n_p, nfree, nw
         for name, arr in (("dims", self._dims), ("X", self.X), ("U", self._U), ("P", self.P),
@@ -380,7 +397,7 @@ class NativeKernel:
         xp = self._prep_args[1] + kx * self._row_x
         up = self._zero_u_ptr if ku is None else self._prep_args[2] + ku * self._row_u
         pp = self._prep_args[3] + kp * self._row_p
-        if self._dyn(self._prep_args[0], xp, up, pp, self._xn_ptr, self._prep_args[13]):
+        if self._dyn(self._prep_args[0], xp, up, pp, self._xn_ptr, self._scratch_ptr):
             raise RuntimeError("RTI kernel: dynamics evaluation failed")
         return self._xn.copy()
 
@@ -388,13 +405,13 @@ class NativeKernel:
         """One shooting interval ``F(x, u, p)`` for arbitrary contiguous arrays."""
         up = u if u.size else self._zero_u
         if self._dyn(self._prep_args[0], x.ctypes.data, up.ctypes.data, p.ctypes.data,
-                     self._xn.ctypes.data, self._prep_args[13]):
+                     self._xn.ctypes.data, self._scratch_ptr):
             raise RuntimeError("RTI kernel: dynamics evaluation failed")
         return self._xn.copy()
 
     def terminal(self, x: np.ndarray, p: np.ndarray) -> np.ndarray:
         """The terminal residual ``rN(x, p)``."""
         if self._term(self._prep_args[0], x.ctypes.data, p.ctypes.data, self._rterm.ctypes.data,
-                      self._prep_args[13]):
+                      self._scratch_ptr):
             raise RuntimeError("RTI kernel: residual evaluation failed")
         return self._rterm.copy()

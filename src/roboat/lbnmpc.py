@@ -132,7 +132,8 @@ class LBNMPC:
     native_sample : bool
         With ``compiled``: run the common case of a whole sample (feedback and
         preparation) as one native call each (:mod:`roboat.native_step`); every other
-        case, and ``False``, runs the same steps in Python (same results).
+        case, and ``False``, runs the same steps in Python (the same results to rounding,
+        ~1e-14).
     """
 
     def __init__(self, platform: Platform, reference: Reference, *, dt: float = 0.2,
@@ -170,7 +171,7 @@ class LBNMPC:
             raise ValueError(f"current_arrival_var must be a number > 0 ((m/s)^2 per sample) "
                              f"(got {current_arrival_var!r})")
         self.platform = platform
-        self.reference = reference
+        self._reference = reference
         self.dt = float(dt)
         if isinstance(process_noise, str):
             if process_noise != "default":
@@ -233,11 +234,11 @@ class LBNMPC:
         self._t_next = 0.0
         self._t_planned: float | None = None
         self._tau_applied_py = np.zeros(3)
+        self._ref_cache: tuple[float, np.ndarray] | None = None
         self._solver_failures = 0
         self.last: Command | None = None
         self._prep_times = {"mhe_prepare": 0.0, "nmpc_prepare": 0.0, "prepare": 0.0}
         self._fast: NativeStep | None = None
-        self._ref_cache: tuple[float, np.ndarray] | None = None
         if compiled and native_sample:
             try:
                 self._fast = NativeStep(self)
@@ -268,6 +269,8 @@ class LBNMPC:
             self.mhe.solver.ubx0[6:6 + nm] = np.maximum(self.mhe.solver.ubx0[6:6 + nm], pset.upper[:nm])
         self._monitor = ThrusterMonitor(platform.B)
         self._f_prev = None
+        if self._fast is not None:
+            self._fast.s.have_f_prev = 0
         if self._started and np.any(delta != 0.0):
             # the estimator's window and the plan describe the old CM: move them with it
             for s in (self.mhe.solver, self.mpc.solver):
@@ -401,6 +404,16 @@ class LBNMPC:
 
     # ------------------------------------------------------------------ native sample
     @property
+    def reference(self) -> Reference:
+        """The path being tracked (assigning a new one takes effect at the next sample)."""
+        return self._reference
+
+    @reference.setter
+    def reference(self, ref: Reference) -> None:
+        self._reference = ref
+        self._ref_cache = None
+
+    @property
     def solver_failures(self) -> int:
         """Samples in which a QP failed or a command was not finite."""
         fast = self._fast
@@ -415,7 +428,19 @@ class LBNMPC:
     def allocator(self, alloc: Allocator) -> None:
         self._allocator = alloc
         if getattr(self, "_fast", None) is not None:
-            self._fast.set_allocator(alloc)
+            try:
+                self._fast.set_allocator(alloc)
+            except KernelUnavailable:  # beyond what the native sample covers: Python only
+                self._disable_fast()
+
+    def _disable_fast(self) -> None:
+        """Stop using the native sample; Python carries on from the same state."""
+        fast = self._fast
+        if fast is None:
+            return
+        self._tau_applied_py = fast.tau_applied.copy()
+        self._solver_failures += int(fast.s.solver_failures)
+        self._fast = None
 
     @property
     def _tau_applied(self) -> np.ndarray:
@@ -432,6 +457,8 @@ class LBNMPC:
 
     def _fast_ready(self) -> bool:
         m, c = self.mhe.solver, self.mpc.solver
+        if self.mhe._settings_version != self._fast.settings_version:  # type: ignore[union-attr]
+            self._fast.sync_settings(self)  # type: ignore[union-attr]
         return (m._prepared and c._prepared and m._pending is None and c._pending is None
                 and self._filt_gain == 1.0)
 
@@ -588,6 +615,8 @@ class LBNMPC:
             start = np.nan_to_num(np.asarray(y[:4], dtype=float))
             p = self.mhe.p_init
         self.mhe.initialize(start, p)
+        if self._fast is not None:
+            self._fast.counters_from(self.mhe)
         return self.mhe.x_hat, self.mhe.p_hat
 
     def _restart_mpc(self, t: float, x_hat: np.ndarray, p_hat: np.ndarray) -> None:

@@ -135,12 +135,35 @@ class NMHE:
         self.tau_corrections = 0
         self._rejected_run = 0
         self._missing_run = 0
+        self._settings_version = 0
         self.gates = (float(outlier_gate), float(heading_gate), float(yaw_rate_gate))
-        if not all(g > 0 for g in self.gates):
-            raise ValueError(f"outlier_gate, heading_gate and yaw_rate_gate must be > 0 (got {self.gates})")
-        if int(resync_after) != resync_after or resync_after < 1:
-            raise ValueError(f"resync_after must be an integer >= 1 (got {resync_after!r})")
-        self.resync_after = int(resync_after)
+        self.resync_after = resync_after
+
+    # ------------------------------------------------------------------ gating settings
+    @property
+    def gates(self) -> tuple[float, float, float]:
+        """Innovation gates (position m, heading rad, yaw rate rad/s)."""
+        return self._gates
+
+    @gates.setter
+    def gates(self, value: Sequence[float]) -> None:
+        g = tuple(float(v) for v in value)
+        if len(g) != 3 or not all(v > 0 for v in g):
+            raise ValueError(f"outlier_gate, heading_gate and yaw_rate_gate must be 3 numbers > 0 (got {value!r})")
+        self._gates = g  # type: ignore[assignment]
+        self._settings_version += 1
+
+    @property
+    def resync_after(self) -> int:
+        """Consecutive rejections after which measurements are trusted again."""
+        return self._resync_after
+
+    @resync_after.setter
+    def resync_after(self, value: int) -> None:
+        if isinstance(value, bool) or int(value) != value or value < 1:
+            raise ValueError(f"resync_after must be an integer >= 1 (got {value!r})")
+        self._resync_after = int(value)
+        self._settings_version += 1
 
     # ------------------------------------------------------------------ model
     def _build(self, steps: int) -> LsqOcp:

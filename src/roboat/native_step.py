@@ -7,7 +7,8 @@ compiled OCP kernels. Whatever it does not cover (the first sample, a missing, r
 or implausible measurement, a force that was not applied as sent, a non-finite
 estimate or command, saturated allocation, a reference that jumps) it hands back to
 the Python implementation, which stays the reference: a feedback call returns how far
-it got and Python continues from there. Results are identical (tests).
+it got and Python continues from there. Results are the same to rounding (~1e-14:
+numpy and C sum in different orders; tests).
 """
 
 from __future__ import annotations
@@ -105,13 +106,11 @@ class NativeStep:
         s.mpc_prepare, s.mpc_feedback, s.mpc_shift = (ck.fn_addr["prepare"], ck.fn_addr["feedback"],
                                                       ck.fn_addr["shift"])
         est = ctrl.mhe
-        _field(s, "w_meas")[:] = est.w_meas
         _field(s, "range")[:] = _RANGE
-        _field(s, "gates")[:] = est.gates
-        s.Ts, s.resync_after, s.ny_meas, s.c_tau = est.Ts, est.resync_after, _NY, 2 * _NY
+        s.ny_meas, s.c_tau = _NY, 2 * _NY
         s.vmax = 3.0
-        _field(s, "q_run")[:] = ctrl.mpc._q
         self.s = s
+        self.sync_settings(ctrl)
         self.ptr = ctypes.addressof(s)
         self.y = _field(s, "y")
         self.x_hat = _field(s, "x_hat")
@@ -133,6 +132,15 @@ class NativeStep:
         self._prep_rc_ptr = ctypes.addressof(self._prep_rc)
         self._ny = -1
         self.set_allocator(ctrl.allocator)
+
+    def sync_settings(self, ctrl: "LBNMPC") -> None:
+        """Copy the estimator's gating settings and the controller's weights (again)."""
+        s, est = self.s, ctrl.mhe
+        _field(s, "w_meas")[:] = est.w_meas
+        _field(s, "gates")[:] = est.gates
+        s.Ts, s.resync_after = est.Ts, est.resync_after
+        _field(s, "q_run")[:] = ctrl.mpc._q
+        self.settings_version = est._settings_version
 
     def set_allocator(self, alloc) -> None:  # noqa: ANN001 - an Allocator
         """Use this allocator's pseudo-inverse fast path (after a reconfiguration or a

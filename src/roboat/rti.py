@@ -140,7 +140,9 @@ class RtiSolver:
             try:
                 stage, term, init, dims = stage_functions(ocp)
                 du = None if ocp.du_weight is None or not nu else np.asarray(ocp.du_weight, float)
-                self._kernel = NativeKernel(stage, term, init, (*dims, self._nfree), du, ocp.name)
+                # the Riccati path solves QPs with box bounds only (soft state bounds: DAQP)
+                self._kernel = NativeKernel(stage, term, init, (*dims, self._nfree), du, ocp.name,
+                                            riccati=not ocp.soft_idx)
             except KernelUnavailable as exc:
                 warn_fallback(str(exc))
         if self._kernel is None:

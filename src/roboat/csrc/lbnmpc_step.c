@@ -6,7 +6,8 @@
  *
  * The Python code (LBNMPC.feedback/prepare, NMHE.feedback, NMPC.feedback, Allocator) is
  * the reference and handles every other case: feedback returns how far it got, and
- * Python continues from there with identical arithmetic. This file repeats only the
+ * Python continues from there with the same arithmetic (to rounding: numpy sums in
+ * another order). This file repeats only the
  * decisions of the common case, in the same order.
  */
 #include <math.h>

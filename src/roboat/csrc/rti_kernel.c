@@ -31,6 +31,9 @@ typedef long long rb_int;
 #define NRN ((rb_int)RB_D5)
 #define NR0 ((rb_int)RB_D6)
 #define NFREE ((rb_int)RB_D8)
+#if RB_D8 != 0 && RB_D8 != RB_D0
+#error "the initial state is either fixed (nfree = 0) or free (nfree = nx)"
+#endif
 #define NCOL (NX + N_ * NU)
 #define NW (NCOL - (NX - NFREE))
 #define OFF (NX - NFREE)
@@ -1034,9 +1037,31 @@ static int rb_prepare_condensed(rb_ocp* o) {
                              o->act, o->Lpre, o->frpre, o->nfpre);
 }
 
-/* Condensed preparation (H, G, ...: what the Python side reads as the QP data). */
+/* Condense the linearisation already in o->work (the Riccati preparation's): the
+ * feedback-time fallback, without evaluating the stage functions again. */
+static int rb_condense_prepared(rb_ocp* o) {
+  rb_int i, j;
+  int nf = 0;
+  int rc = rb_condense(o->X, o->U, o->UP, o->Wdu, o->H, o->g, o->JNG, o->rN, o->G, o->gx,
+                       o->work);
+  if (rc) return rc;
+  o->method = 0;
+  roboat_decision_blocks(o->dims, o->H, o->g, o->JNG, o->Hd, o->gd, o->Fx, o->JNTd);
+  for (i = 0; i < NW; ++i) {
+    if (o->lb[i] == o->ub[i]) o->act[i] = -1;
+    if (o->act[i] == 0) o->frpre[nf++] = (int)i;
+  }
+  for (i = 0; i < nf; ++i)
+    for (j = 0; j < nf; ++j) o->Lpre[i * nf + j] = o->Hd[o->frpre[i] * NW + o->frpre[j]];
+  *o->nfpre = rb_chol(nf, o->Lpre) ? -1 : nf;
+  return 0;
+}
+
+/* Condensed preparation (H, G, ...: what the Python side reads as the QP data). Refused
+ * (-20) while an update of the iterate is pending. */
 int roboat_ocp_condense(rb_ocp* o, int a, int b) {
   (void)a; (void)b;
+  if (o->pending) return -20;
   return rb_prepare_condensed(o);
 }
 
@@ -1078,9 +1103,9 @@ int roboat_ocp_feedback(rb_ocp* o, int fixed_x0, int use_term) {
   if (o->method == 1) {
     rc = rb_riccati_solve(o, fixed_x0, use_term);
     if (rc != 0) goto done;
-    /* a bound is violated: the condensed active-set QP decides (linearised with the
-     * newest data already in place, so its terminal update is zero) */
-    rc = rb_prepare_condensed(o) ? -11 : 0;
+    /* a bound is violated: the condensed active-set QP of the same linearisation decides
+     * (the newest data enter through the terminal update, as on the condensed path) */
+    rc = rb_condense_prepared(o) ? -11 : 0;
   }
   if (rc == 0)
     rc = roboat_feedback(o->dims, o->X, o->P, fixed_x0 ? o->dx0 : 0, use_term, o->Hd,
