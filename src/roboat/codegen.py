@@ -2,7 +2,7 @@
 
 The stage functions of an OCP (one shooting interval with its exact Jacobians, the
 terminal and the arrival residual) are generated as C by CasADi and compiled together
-with ``csrc/rti_kernel.c`` (states eliminated by forward sensitivities, the dense QP
+with the kernel ``csrc/rti_*.c`` (states eliminated by forward sensitivities, the dense QP
 formed by an O(N^2) backward recursion) into one shared library in the user's cache
 directory (``$XDG_CACHE_HOME/roboat`` or ``~/.cache/roboat``; nothing needs setting).
 It is called through ctypes with preallocated numpy buffers: one native call per
@@ -30,7 +30,7 @@ __all__ = ["cache_dir", "NativeKernel", "KernelUnavailable"]
 _FLAGS = ("-O3", "-funroll-loops", "-fopenmp-simd", "-fPIC", "-shared")  # measured fastest here
 _NATIVE = ("-march=native",)  # FMA/AVX where the CPU has them: prepare 48 -> 36 us measured
 _CSRC = Path(__file__).with_name("csrc")
-_KERNEL = _CSRC / "rti_kernel.c"
+_KERNEL_PARTS = ("rti_kernel.c", "rti_qp.c", "rti_riccati.c", "rti_phases.c")  # one unit
 _HEADER = _CSRC / "rb_ocp.h"
 _warned = False
 builds = 0
@@ -125,7 +125,8 @@ def _compile_cached(tag: str, key_text: str, write_source, timeout: float) -> Pa
 
 def _build(functions: list[ca.Function], has_init: bool, tag: str,
            dims: tuple[int, ...]) -> Path:
-    kernel_src = _KERNEL.read_text().replace("/* RB_OCP_H_TEXT */", _HEADER.read_text())
+    kernel_src = "\n".join((_CSRC / f).read_text() for f in _KERNEL_PARTS).replace(
+        "/* RB_OCP_H_TEXT */", _HEADER.read_text())
     defines = "".join(f"#define RB_D{i} {int(v)}\n" for i, v in enumerate(dims))
 
     def write(tmp: Path) -> Path:
