@@ -594,14 +594,9 @@ class LBNMPC:
     def _ref_end(self, t: float) -> np.ndarray:
         """The reference state at ``t`` (the new end of the NMPC horizon), from a block of
         states sampled ahead on the sample grid (one vectorised call per 64 samples)."""
-        c = self._ref_cache
-        if c is not None:
-            idx = round((t - c[0]) / self.dt)
-            if 0 <= idx < c[1].shape[0] and abs(c[0] + idx * self.dt - t) <= 1e-9:
-                return c[1][idx]
-        block = self.reference.sample(t, 63, self.dt)
-        self._ref_cache = (t, block)
-        return block[0]
+        self._ref_prefetch(t)
+        t0, block = self._ref_cache  # type: ignore[misc]
+        return block[round((t - t0) / self.dt)]
 
     # ------------------------------------------------------------------ internals
     def _recover_estimator(self, t: float, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -165,9 +165,8 @@ class NativeStep:
         s.tau_tol_rel = _TAU_TOL_REL
 
     # ------------------------------------------------------------------ phases
-    def feedback(self, y: np.ndarray) -> int:
-        """Run the native feedback on ``y`` (4 to 7 entries used); returns how far it got
-        (:data:`DONE` or where Python continues)."""
+    def _load(self, y: np.ndarray) -> None:
+        """The measurement into the native buffer (4 to 7 entries used)."""
         n = y.shape[0]
         if n >= 7:
             self.y[:] = y[:7]
@@ -176,19 +175,17 @@ class NativeStep:
             self.y[:n] = y
         if n != self._ny:
             self.s.ny = self._ny = n
+
+    def feedback(self, y: np.ndarray) -> int:
+        """Run the native feedback on ``y``; returns how far it got (:data:`DONE` or where
+        Python continues)."""
+        self._load(y)
         return self._fb(self.ptr)
 
     def step(self, y: np.ndarray) -> int:
         """:meth:`feedback`, then, if it completed, :meth:`prepare` (its code in
         :attr:`prepare_code`), in one native call."""
-        n = y.shape[0]
-        if n >= 7:
-            self.y[:] = y[:7]
-            n = 7
-        else:
-            self.y[:n] = y
-        if n != self._ny:
-            self.s.ny = self._ny = n
+        self._load(y)
         return self._step(self.ptr, self._prep_rc_ptr)
 
     @property
