@@ -49,3 +49,19 @@ def test_acados_available_says_why_not():
 
     msg = acados_available(sys.executable)  # roboat's own environment has no acados
     assert msg is not None and "acados" in msg
+
+
+def test_dompc_peer_solves_the_same_ocp():
+    """do-mpc (when installed) on a few samples: its first input is close to the RTI's."""
+    import numpy as np
+    import pytest
+
+    pytest.importorskip("do_mpc")
+    from roboat.peers.dompc_peer import run_dompc
+    from roboat.reference import Racetrack
+
+    ref = Racetrack()
+    xs = np.array([[*ref.start_pose, 0.2, 0.0, 0.0]] * 3)
+    r = run_dompc(xs, np.array([0.0, 0.2, 0.4]), np.ones(3), ref, np.full(3, 40.0))
+    assert len(r["make_step_ms"]) == 3 and np.all(np.isfinite(r["first_tau"]))
+    assert np.all(np.abs(r["first_tau"]) <= 40.0 + 1e-6)

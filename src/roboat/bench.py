@@ -9,7 +9,8 @@ Everything is measured in one process and one run, so ratios compare like with l
 * the same OCPs solved by IPOPT through CasADi (warm-started) at sampled steps;
 * step time against platform size (1 to 64 hulls);
 * simulated seconds per wall-clock second of a closed-loop run with the plant;
-* peak resident memory of this process.
+* peak resident memory of this process;
+* do-mpc on the same NMPC OCP when it is installed (the same environment).
 acados runs, when asked, in its own virtual environment (its wheel replaces the
 ``casadi`` package): ``acados_python`` / ``--acados-python``, see ``benchmarks/README.md``.
 """
@@ -128,6 +129,7 @@ def run_bench(steps: int = 1000, sizes: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 6
     ip_times: dict[str, list[float]] = {"nmpc": [], "mhe": []}
     every = max(1, (steps - 20) // max(ipopt_samples, 1))
     tau_prev = np.zeros(3)
+    replay: dict[str, list[Any]] = {"x": [], "t": [], "alpha": [], "tau": []}
     t_sim0 = time.perf_counter()
     for k in range(steps):
         t = k * dt
@@ -135,6 +137,8 @@ def run_bench(steps: int = 1000, sizes: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 6
         t0 = time.perf_counter()
         cmd = ctrl.step(t, y)
         wall.append(time.perf_counter() - t0)
+        for key, v in (("x", cmd.x_hat), ("t", t), ("alpha", float(cmd.alpha[0])), ("tau", cmd.tau)):
+            replay[key].append(v)
         for key in keys:
             rec[key].append(cmd.timing[key])
         if ipopt_samples and k >= 20 and (k - 20) % every == 0 and len(ip_times["nmpc"]) < ipopt_samples:
@@ -202,10 +206,12 @@ def run_bench(steps: int = 1000, sizes: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 6
     peers: dict[str, Any] = {}
     try:
         import do_mpc  # noqa: F401
-
-        peers["do-mpc"] = "installed (not yet wired into the benchmark)"
     except ImportError:
-        peers["do-mpc"] = "not installed"
+        peers["do-mpc"] = "not installed (pip install do-mpc to compare)"
+    else:
+        say("do-mpc on the same NMPC OCP, 40 consecutive samples of the main run")
+        peers["do-mpc"] = _dompc_peer(replay, ref, ctrl.mpc.tau_max, steps,
+                                      float(np.median(np.array(rec["nmpc"]))))
     if acados_python:
         say(f"acados peer in {acados_python}")
         peers["acados"] = _acados_peer(acados_python, steps)
@@ -215,6 +221,25 @@ def run_bench(steps: int = 1000, sizes: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 6
     out["peers"] = peers
     out["peak_rss_MB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return out
+
+
+def _dompc_peer(replay: dict[str, list[Any]], ref: Any, tau_max: np.ndarray, steps: int,
+                rti_nmpc_s: float) -> dict[str, Any] | str:
+    """do-mpc (IPOPT on the whole NLP) replaying 40 consecutive samples of the main run."""
+    from .peers.dompc_peer import run_dompc
+
+    k0 = min(max(20, steps // 4), max(0, steps - 40))
+    sl = slice(k0, k0 + 40)
+    try:
+        r = run_dompc(np.array(replay["x"][sl]), np.array(replay["t"][sl]),
+                      np.array(replay["alpha"][sl]), ref, np.asarray(tau_max, float))
+    except Exception as exc:  # a peer's failure must not lose the benchmark
+        return f"failed: {type(exc).__name__}: {exc}"[:300]
+    st = _stats(np.array(r["make_step_ms"]) / 1e3)
+    d = np.abs(r["first_tau"] - np.array(replay["tau"][sl]))
+    return {"make_step": st, "build_s": r["build_s"],
+            "speedup_vs_rti_nmpc": st["median_ms"] / (rti_nmpc_s * 1e3),
+            "first_tau_diff_median": float(np.median(d)), "samples": [k0, k0 + 40]}
 
 
 def _acados_peer(python: str, steps: int) -> dict[str, Any] | str:
@@ -288,6 +313,13 @@ def format_bench(b: dict[str, Any]) -> str:
     for name, v in b["peers"].items():
         if not isinstance(v, dict):
             lines.append(f"peer {name}: {v}")
+            continue
+        if name == "do-mpc":
+            m = v["make_step"]
+            lines.append(f"peer do-mpc (IPOPT on the same NMPC OCP, samples {v['samples'][0]}-"
+                         f"{v['samples'][1]} of the main run): make_step median {m['median_ms']:.2f} "
+                         f"p99 {m['p99_ms']:.2f} ms; roboat's NMPC x{v['speedup_vs_rti_nmpc']:.0f} faster; "
+                         f"first tau differs by {v['first_tau_diff_median']:.2g} (median)")
             continue
         lines.append(f"peer {name}, the NMPC alone, same machine and run (ms):")
         for mode, solvers in v.items():
