@@ -1,7 +1,8 @@
 """The native kernel's Riccati path solves the same QP as the condensed active-set path.
 
-Problems without an input-rate term (the NMHE; the NMPC with the paper's weights) are
-prepared by a backward Riccati recursion when no bound is active in the warm start; a
+Problems without soft state bounds (the NMHE; the NMPC, its input-rate term carried by the
+previous input as extra state) are prepared by a backward Riccati recursion when no bound
+is active in the warm start; a
 minimiser that violates a bound falls back to the condensed QP. Both must give the same
 step, and the same iterate after the deferred update.
 """
@@ -20,6 +21,8 @@ CASES = {
     "mhe_frozen_alpha": lambda: NMHE(process_noise=NOISE, fixed_params=True),
     "mhe_trans_yaw": lambda: NMHE(process_noise=NOISE, learn="alpha_trans_yaw"),
     "nmpc_paper": lambda: NMPC(weights="paper", input_reference="zero"),
+    "nmpc_tuned_rate_penalty": lambda: NMPC(),
+    "nmpc_mass_damping": lambda: NMPC(learn="mass_damping"),
 }
 
 
@@ -64,7 +67,8 @@ def test_riccati_step_equals_condensed(name, seed):
     a, b = CASES[name](), CASES[name]()
     x0 = None
     if isinstance(a, NMPC):
-        x0 = np.concatenate([np.random.default_rng(seed + 10).normal(scale=0.3, size=6), [1.7]])
+        x0 = np.concatenate([np.random.default_rng(seed + 10).normal(scale=0.3, size=6),
+                             np.full(a.nz - 6, 1.7)])
     used, xa, ua, cond_after = _step(a, seed, "riccati", x0)
     assert used == "riccati"
     _, xb, ub, _ = _step(b, seed, "condensed", x0)
@@ -126,3 +130,16 @@ def test_soft_bounds_without_rate_penalty_match_the_vm():
         ctrl = LBNMPC(pf, ref, compiled=compiled, weights="paper", speed_limits=(0.12, 0.05, 0.05))
         runs.append(run_closed_loop(plant, Sensors(seed=3), ctrl, ref, 10.0))
     np.testing.assert_allclose(runs[0].forces, runs[1].forces, atol=1e-7)
+
+
+def test_violated_input_bound_with_rate_penalty_falls_back():
+    """The NMPC (input-rate term as augmented state): a tight thrust bound is violated
+    by the Riccati minimiser; the condensed QP gives the bounded step."""
+    a, b = NMPC(tau_max=0.5), NMPC(tau_max=0.5)
+    x0 = np.concatenate([np.random.default_rng(7).normal(scale=0.3, size=6), [1.7]])
+    used, xa, ua, cond_after = _step(a, 7, "riccati", x0)
+    assert used == "riccati" and cond_after
+    _, xb, ub, _ = _step(b, 7, "condensed", x0)
+    assert np.abs(ua).max() <= 0.5 + 1e-12
+    np.testing.assert_allclose(ua, ub, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(xa, xb, rtol=0, atol=1e-9 * max(1.0, np.abs(xb).max()))

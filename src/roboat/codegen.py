@@ -313,11 +313,10 @@ class NativeKernel:
         self._row_x = self.X.strides[0]
         self._row_p = self.P.strides[0]
         self._row_u = self._U.strides[0]
-        # the one-pointer phases (rb_ocp.h); problems without an input-rate term can be
-        # solved by the Riccati recursion (rwork)
+        # the one-pointer phases (rb_ocp.h); QPs with box bounds only can be solved by
+        # the Riccati recursion (rwork)
         lib.roboat_riccati_size.restype = ctypes.c_longlong
-        self._rwork = (np.zeros(int(lib.roboat_riccati_size()) + 8)
-                       if riccati and self._wdu is None else None)
+        self._rwork = np.zeros(int(lib.roboat_riccati_size()) + 8) if riccati else None
         c = OcpContext()
         c.nx, c.nu, c.N, c.np, c.nfree, c.nw = nx, nu, N, n_p, nfree, nw
         for name, arr in (("dims", self._dims), ("X", self.X), ("U", self._U), ("P", self.P),
@@ -360,7 +359,7 @@ class NativeKernel:
 
     def prepare(self) -> None:
         """Linearise and factor the QP for the next feedback: by the Riccati recursion when
-        the problem has no input-rate term and no bound is active in the warm start, else
+        no bound is active in the warm start (and no soft bounds exist), else
         condensed (:meth:`prepare_full`). One native call."""
         rc = self._ocp_prepare(self.ctx_ptr, 0, 0)
         if rc != 0:

@@ -18,8 +18,8 @@ newest state are final at once, the rest of the iterate is updated at the next
 (what the tests compare against IPOPT).
 
 Two backends give the same results: the native kernel (:mod:`roboat.codegen`, generated
-stage functions + ``csrc/rti_*.c``: condensing and a box-constrained active-set QP, or a
-Riccati recursion for problems without an input-rate term), and, without
+stage functions + ``csrc/rti_*.c``: a Riccati recursion, or condensing and a
+box-constrained active-set QP when a bound is active), and, without
 a C compiler, the CasADi virtual machine with DAQP. Softened state bounds always use DAQP.
 """
 

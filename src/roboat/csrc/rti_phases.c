@@ -45,7 +45,7 @@ int roboat_ocp_condense(rb_ocp* o, int a, int b) {
  * start, else condensed. */
 int roboat_ocp_prepare(rb_ocp* o, int a, int b) {
   rb_int i;
-  int ric = o->rwork != 0 && o->Wdu == 0;
+  int ric = o->rwork != 0 && (o->Wdu == 0 || NFREE == 0);
   (void)a; (void)b;
   if (ric) {
     roboat_bounds(o->dims, o->X, o->U, o->lbx0, o->ubx0, o->lbu, o->ubu, o->lb, o->ub);
