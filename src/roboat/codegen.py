@@ -250,58 +250,13 @@ class NativeKernel:
         self._rterm = np.zeros(nrN)
         self._zero_u = np.zeros(max(nu, 1))
         ptr = lambda a: a.ctypes.data  # noqa: E731
-        fn = lib.roboat_prepare
-        fn.restype = ctypes.c_int
-        fn.argtypes = [vp] * 14
-        self._prep_args = (ptr(self._dims), ptr(self.X), ptr(self._U), ptr(self.P), ptr(self.P0),
-                           ptr(self.UP), None if self._wdu is None else ptr(self._wdu),
-                           ptr(self.H), ptr(self.g), ptr(self.JNG), ptr(self.rN), ptr(self.G),
-                           ptr(self.gx), ptr(self._work))
-        fb = lib.roboat_feedback
-        fb.restype = ctypes.c_int
-        fb.argtypes = [vp, vp, vp, vp, ctypes.c_int] + [vp] * 17
-        self._fb = fb
-        self._fb_head = (ptr(self._dims), ptr(self.X), ptr(self.P))
-        self._fb_tail = (ptr(self.Hd), ptr(self.gd), ptr(self.Fx), ptr(self.JNTd), ptr(self.rN),
-                         ptr(self.lb), ptr(self.ub), ptr(self.G), ptr(self.gx), ptr(self.dw),
-                         ptr(self.act), ptr(self.dxN), ptr(self._fwork), ptr(self._iwork),
-                         ptr(self._Lpre), ptr(self._frpre), ptr(self._nfpre))
-        self._dx0_ptr = ptr(self.dx0)
-        sh = lib.roboat_shift
-        sh.restype = ctypes.c_int
-        sh.argtypes = [vp] * 8 + [ctypes.c_int, ctypes.c_int, vp, vp, vp]
-        self._shift = sh
-        self._sh_head = (ptr(self._dims), ptr(self.X), ptr(self._U), ptr(self.P), ptr(self.G),
-                         ptr(self.gx), ptr(self.dw))
-        self._act_ptr = ptr(self.act)
-        self._work_ptr = ptr(self._work)
-        bd = lib.roboat_bounds
-        bd.restype = None
-        bd.argtypes = [vp] * 9
-        self._bounds = bd
         self.lbx0 = np.zeros(nx)
         self.ubx0 = np.zeros(nx)
         self.lbu = np.zeros(max(nu, 1))
         self.ubu = np.zeros(max(nu, 1))
-        self._bd_args = (ptr(self._dims), ptr(self.X), ptr(self._U), ptr(self.lbx0), ptr(self.ubx0),
-                         ptr(self.lbu), ptr(self.ubu), ptr(self.lb), ptr(self.ub))
         self._xlast = np.zeros(nx)
-        self._xlast_ptr = ptr(self._xlast)
-        pf = lib.roboat_prepare_full
-        pf.restype = ctypes.c_int
-        pf.argtypes = [vp] * 28
-        self._pf = pf
-        self._pf_args = self._prep_args + (ptr(self.Hd), ptr(self.gd), ptr(self.Fx), ptr(self.JNTd),
-                                           ptr(self.lbx0), ptr(self.ubx0), ptr(self.lbu),
-                                           ptr(self.ubu), ptr(self.lb), ptr(self.ub),
-                                           ptr(self.act), ptr(self._Lpre), ptr(self._frpre),
-                                           ptr(self._nfpre))
-        ms = lib.roboat_mhe_shift
-        ms.restype = ctypes.c_int
-        ms.argtypes = [vp] * 8 + [ctypes.c_int, vp, ctypes.c_longlong, vp, vp, vp]
-        self._mhe_shift = ms
-        self._ms_head = (ptr(self._dims), ptr(self.X), ptr(self._U), ptr(self.P), ptr(self.P0),
-                         ptr(self.G), ptr(self.gx), ptr(self.dw))
+        self._dims_ptr, self._X_ptr, self._U_ptr, self._P_ptr = (
+            ptr(self._dims), ptr(self.X), ptr(self._U), ptr(self.P))
         for name, nargs in (("roboat_dyn", 6), ("roboat_term", 5)):
             f = getattr(lib, name)
             f.restype = ctypes.c_int
@@ -386,32 +341,32 @@ class NativeKernel:
             raise RuntimeError("RTI kernel: estimator shift failed")
 
     def feedback(self, fixed_x0: bool, use_term: bool) -> int:
-        """Gradient update (with :attr:`dx0` when ``fixed_x0``), box-QP solve into :attr:`dw`
-        and the newest state correction :attr:`dxN`. Returns the QP status (>= 1 iterations,
-        < 0 failure)."""
-        return self._fb(*self._fb_head, self._dx0_ptr if fixed_x0 else None, int(use_term),
-                        *self._fb_tail)
+        """Feedback on the prepared QP (with :attr:`dx0` when ``fixed_x0``; ``use_term``:
+        the terminal residual re-evaluated with the newest data): ``u_0`` and ``x_N`` of
+        the iterate are updated, the rest waits for the next shift. Returns the QP status
+        (>= 1 iterations, < 0 failure; a failure is counted in :attr:`ctx`)."""
+        return int(self._ocp_feedback(self.ctx_ptr, int(fixed_x0), int(use_term)))
 
     def dynamics_row(self, kx: int, ku: int | None, kp: int) -> np.ndarray:
         """``F(X[kx], U[ku] (zeros if None), P[kp])``."""
-        xp = self._prep_args[1] + kx * self._row_x
-        up = self._zero_u_ptr if ku is None else self._prep_args[2] + ku * self._row_u
-        pp = self._prep_args[3] + kp * self._row_p
-        if self._dyn(self._prep_args[0], xp, up, pp, self._xn_ptr, self._scratch_ptr):
+        xp = self._X_ptr + kx * self._row_x
+        up = self._zero_u_ptr if ku is None else self._U_ptr + ku * self._row_u
+        pp = self._P_ptr + kp * self._row_p
+        if self._dyn(self._dims_ptr, xp, up, pp, self._xn_ptr, self._scratch_ptr):
             raise RuntimeError("RTI kernel: dynamics evaluation failed")
         return self._xn.copy()
 
     def dynamics(self, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
         """One shooting interval ``F(x, u, p)`` for arbitrary contiguous arrays."""
         up = u if u.size else self._zero_u
-        if self._dyn(self._prep_args[0], x.ctypes.data, up.ctypes.data, p.ctypes.data,
+        if self._dyn(self._dims_ptr, x.ctypes.data, up.ctypes.data, p.ctypes.data,
                      self._xn.ctypes.data, self._scratch_ptr):
             raise RuntimeError("RTI kernel: dynamics evaluation failed")
         return self._xn.copy()
 
     def terminal(self, x: np.ndarray, p: np.ndarray) -> np.ndarray:
         """The terminal residual ``rN(x, p)``."""
-        if self._term(self._prep_args[0], x.ctypes.data, p.ctypes.data, self._rterm.ctypes.data,
+        if self._term(self._dims_ptr, x.ctypes.data, p.ctypes.data, self._rterm.ctypes.data,
                       self._scratch_ptr):
             raise RuntimeError("RTI kernel: residual evaluation failed")
         return self._rterm.copy()
