@@ -233,11 +233,8 @@ class RtiSolver:
         self.info.prepare_time = prepare_time
 
     def _mark_fed_back(self, feedback_time: float) -> None:
-        """The native orchestrator ran this problem's feedback."""
-        st = int(self._kernel.ctx.status)  # type: ignore[union-attr]
-        info = self.info
-        info.status, info.iterations, info.ok = st, max(st, 0), st >= 1
-        info.feedback_time = feedback_time
+        """The native orchestrator ran this problem's feedback (not yet the preparation)."""
+        self._mark_sample(feedback_time, self.info.prepare_time)
         self._prepared = False
 
     # ------------------------------------------------------------------ data (fixed buffers)
@@ -411,7 +408,7 @@ class RtiSolver:
             self._p[N] = p_last
         # solve; u_0 and x_N updated at once, the rest pending until the next shift; a
         # failure keeps the iterate, forgets the warm start and is counted (in C)
-        rc = k._ocp_feedback(k.ctx_ptr, int(ocp.x0_fixed), int(p_last is not None))
+        rc = k.feedback(ocp.x0_fixed, p_last is not None)
         self._prepared = False
         info = self.info
         info.status, info.iterations, info.ok = int(rc), max(int(rc), 0), rc >= 1
