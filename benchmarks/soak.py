@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from roboat.reference import Racetrack
-from roboat.scenario import simulate
+from roboat.model.reference import Racetrack
+from roboat.study.scenario import simulate
 
 
 def rss_mb() -> float:

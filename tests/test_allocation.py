@@ -1,4 +1,4 @@
-"""Tests for roboat.allocation (thrust allocation)."""
+"""Tests for roboat.control.allocation (thrust allocation)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import lsq_linear
 
-import roboat.allocation as alloc
-from roboat.allocation import (
+import roboat.control.allocation as alloc
+from roboat.control.allocation import (
     AllocationResult,
     Allocator,
     characteristic_length,

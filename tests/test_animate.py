@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from roboat.cli import main
-from roboat.scenario import load_scenario, simulate
+from roboat.study.scenario import load_scenario, simulate
 
 
 @pytest.fixture(scope="module")

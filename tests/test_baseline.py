@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from roboat.baseline import BaselineController
-from roboat.platform import Platform
-from roboat.reference import Racetrack
+from roboat.control.baseline import BaselineController
+from roboat.model.platform import Platform
+from roboat.model.reference import Racetrack
 from roboat.sim import Plant, Sensors, run_closed_loop
 
 

@@ -30,7 +30,7 @@ def test_acados_peer_failure_is_reported_not_raised():
     import sys
 
     from roboat.bench import _acados_peer
-    from roboat.peers import script
+    from roboat.bench.peers import script
 
     assert script("acados_peer.py").is_file()  # installed with the package
     msg = _acados_peer(sys.executable, 100)
@@ -57,8 +57,8 @@ def test_dompc_peer_solves_the_same_ocp():
     import pytest
 
     pytest.importorskip("do_mpc")
-    from roboat.peers.dompc_peer import run_dompc
-    from roboat.reference import Racetrack
+    from roboat.bench.peers.dompc_peer import run_dompc
+    from roboat.model.reference import Racetrack
 
     ref = Racetrack()
     xs = np.array([[*ref.start_pose, 0.2, 0.0, 0.0]] * 3)

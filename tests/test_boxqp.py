@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from roboat.nmpc import NMPC
+from roboat.control.nmpc import NMPC
 
 
 @pytest.fixture(scope="module")

@@ -5,9 +5,9 @@ from pathlib import Path
 
 import pytest
 
-from roboat.campaign import Sweep, load_sweep, run_campaign
+from roboat.study.campaign import Sweep, load_sweep, run_campaign
 from roboat.cli import main
-from roboat.scenario import ScenarioError
+from roboat.study.scenario import ScenarioError
 
 BASE = {"duration": 3.0, "platform": {"shape": "single"}}
 AXES = {"platform.shape": ["single", "L3"], "controller.kind": ["lbnmpc", "baseline"],
@@ -50,7 +50,7 @@ def test_a_rerun_finishes_only_the_missing_runs(tmp_path):
 
 
 def test_a_failing_run_is_recorded_and_the_others_finish(tmp_path, monkeypatch):
-    import roboat.scenario as sc
+    import roboat.study.scenario as sc
 
     real = sc.simulate
 

@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 
 import roboat
-from roboat.baseline import BaselineController
+import roboat.study
+import roboat.viz
+from roboat.control.baseline import BaselineController
 from roboat.cli import ascii_platform, main
-from roboat.platform import SHAPES
+from roboat.model.platform import SHAPES
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 
@@ -123,8 +125,8 @@ def test_plot_failure_is_a_warning(scenario_file: Path, tmp_path: Path,
     def broken(*args: object, **kwargs: object) -> None:
         raise RuntimeError("no display")
 
-    monkeypatch.setitem(sys.modules, "roboat.plots", types.SimpleNamespace(plot_run=broken))
-    monkeypatch.setattr(roboat, "plots", sys.modules["roboat.plots"], raising=False)
+    monkeypatch.setitem(sys.modules, "roboat.viz.plots", types.SimpleNamespace(plot_run=broken))
+    monkeypatch.setattr(roboat.viz, "plots", sys.modules["roboat.viz.plots"], raising=False)
     assert main(["run", str(scenario_file), "--out", str(tmp_path / "w"), "--quiet"]) == 0
     err = capsys.readouterr().err
     assert "warning: plots skipped" in err and "no display" in err
@@ -216,8 +218,8 @@ def test_paper_calls_run_paper(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
         return {"configs": {}, "failures": []}
 
     fake = types.SimpleNamespace(run_paper=run_paper, LEARN_SET=("a", "b"))
-    monkeypatch.setitem(sys.modules, "roboat.experiments", fake)
-    monkeypatch.setattr(roboat, "experiments", fake, raising=False)
+    monkeypatch.setitem(sys.modules, "roboat.study.experiments", fake)
+    monkeypatch.setattr(roboat.study, "experiments", fake, raising=False)
     out = tmp_path / "paper"
     assert main(["paper", "--reps", "2", "--out", str(out), "--seed", "3", "--quick"]) == 0
     assert calls == [{"reps": 2, "seed": 3, "out": out, "progress": True, "quick": True,

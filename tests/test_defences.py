@@ -5,7 +5,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from roboat import Platform, Racetrack
-from roboat.lbnmpc import LBNMPC
+from roboat.control.lbnmpc import LBNMPC
 from roboat.sim import Plant, Sensors, run_closed_loop
 
 _PLATFORM = Platform.from_shape("L3")

@@ -1,4 +1,4 @@
-"""Tests for roboat.dynamics: CVDM (eq. 2-6), the truth plant, RK4 and helpers.
+"""Tests for roboat.model.dynamics: CVDM (eq. 2-6), the truth plant, RK4 and helpers.
 
 The physics checks use independent facts: energy balance (d/dt 0.5 nu'M nu = -nu'D nu when
 unforced), the closed-form steady state of a first-order surge model, the A(alpha) scaling
@@ -14,7 +14,7 @@ from _strategies import polyominoes
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from roboat.dynamics import (
+from roboat.model.dynamics import (
     A_matrix,
     cvdm_rhs,
     cvdm_rhs_sym,
@@ -26,7 +26,7 @@ from roboat.dynamics import (
     truth_rhs,
     truth_rhs_sym,
 )
-from roboat.platform import Platform
+from roboat.model.platform import Platform
 from roboat.sim.plant import Plant
 
 M11, M22, M33 = 21.67, 39.08, 14.56

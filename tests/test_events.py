@@ -31,11 +31,12 @@ import numpy as np
 import pytest
 
 from roboat.cli import main
-from roboat.platform import Platform
-from roboat.reference import Racetrack
-from roboat.results import RunResult
-from roboat.scenario import ScenarioError, load_scenario, simulate
-from roboat.sim import Command, Plant, Sensors, run_closed_loop
+from roboat.model.platform import Platform
+from roboat.model.reference import Racetrack
+from roboat.model.results import RunResult
+from roboat.study.scenario import ScenarioError, load_scenario, simulate
+from roboat.control import Command
+from roboat.sim import Plant, Sensors, run_closed_loop
 from roboat.sim.events import (CurrentChange, Latch, NanMeasurement, Outlier, SensorDropout,
                                ThrusterFailure, Unlatch, event_from_table)
 

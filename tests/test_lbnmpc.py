@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from roboat import Platform, Racetrack, Waypoints
-from roboat.experiments import run_one, run_paper
-from roboat.lbnmpc import LBNMPC
+from roboat.study.experiments import run_one, run_paper
+from roboat.control.lbnmpc import LBNMPC
 from roboat.sim import Plant, Sensors, run_closed_loop
 
 pytestmark = pytest.mark.slow
@@ -84,7 +84,7 @@ def test_run_paper_writes_everything_and_reports_failures(tmp_path, monkeypatch)
 
 
 def test_run_paper_reports_a_failing_configuration_and_writes_the_others(tmp_path, monkeypatch):
-    import roboat.experiments as E
+    import roboat.study.experiments as E
 
     real = E.run_one
 
@@ -105,7 +105,7 @@ def test_run_paper_reports_a_failing_configuration_and_writes_the_others(tmp_pat
 
 def test_large_platforms_get_bounds_that_fit_them():
     """16 hulls need more than 40 N to hold 0.2 m/s and an alpha beyond the paper's 10."""
-    from roboat.lbnmpc import _auto_tau_max
+    from roboat.control.lbnmpc import _auto_tau_max
 
     np.testing.assert_allclose(_auto_tau_max(Platform.from_shape("single")), 40.0)
     cells = [(i, j) for i in range(4) for j in range(4)]

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from roboat.dynamics import cvdm_rhs, rk4
-from roboat.mhe import NMHE
+from roboat.model.dynamics import cvdm_rhs, rk4
+from roboat.control.mhe import NMHE
 
 
 def _rich_tau(k):
@@ -118,7 +118,7 @@ def _simulate_model(mhe, rhs, n, psi0=0.3):
 def test_alpha_trans_yaw_recovers_both_within_5_percent(a_t, a_psi):
     """Data from a plant whose translation and yaw scale differently (A = diag(1/a_t,
     1/a_t, 1/a_psi^2))."""
-    from roboat.dynamics import cvdm_rhs as f
+    from roboat.model.dynamics import cvdm_rhs as f
 
     mhe = NMHE(learn="alpha_trans_yaw")
     est = _simulate_model(mhe, lambda a, b: f(a, b, [a_t, a_psi], learn="alpha_trans_yaw"), 150)
@@ -130,7 +130,7 @@ def test_mass_damping_is_exact_for_a_platform_truth_plant():
     """The 3-parameter set reproduces an L3 truth plant (inertia and damping of yaw scale
     differently); the estimator recovers the truth factors."""
     from roboat import Platform
-    from roboat.dynamics import truth_rhs
+    from roboat.model.dynamics import truth_rhs
 
     pf = Platform.from_shape("L3")
     Binv = np.linalg.pinv(pf.B)
@@ -142,7 +142,7 @@ def test_mass_damping_is_exact_for_a_platform_truth_plant():
 
 
 def test_constant_current_is_recovered_within_1cm_per_s():
-    from roboat.dynamics import cvdm_rhs as f, parameter_set
+    from roboat.model.dynamics import cvdm_rhs as f, parameter_set
 
     current = np.array([0.07, -0.04])
     mhe = NMHE(learn=parameter_set("alpha").with_current(arrival_var=1e-3))

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from roboat import Platform, Racetrack
-from roboat.lbnmpc import LBNMPC
-from roboat.mhe import NMHE
-from roboat.nmpc import NMPC
+from roboat.control.lbnmpc import LBNMPC
+from roboat.control.mhe import NMHE
+from roboat.control.nmpc import NMPC
 from roboat.sim import Plant, Sensors, run_closed_loop
 
 CASES = {

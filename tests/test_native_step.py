@@ -1,4 +1,4 @@
-"""The native LB-NMPC sample (roboat.native_step) equals the Python implementation.
+"""The native LB-NMPC sample (roboat.control.native_step) equals the Python implementation.
 
 Each case runs the same closed loop twice, with ``native_sample`` on and off, and
 compares every command, estimate and counter. The cases make the native sample hand
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from roboat import Platform, Racetrack
-from roboat.lbnmpc import LBNMPC
+from roboat.control.lbnmpc import LBNMPC
 from roboat.sim import Plant, Sensors, run_closed_loop
 from roboat.sim.events import (Latch, NanMeasurement, Outlier, SensorDropout,
                                ThrusterFailure, Unlatch)
@@ -154,7 +154,7 @@ def test_new_reference_takes_effect_at_once():
 
 
 def test_too_many_thrusters_for_the_native_sample_fall_back_to_python(monkeypatch):
-    import roboat.native_step as ns
+    import roboat.control.native_step as ns
 
     ref, pf = Racetrack(), Platform.from_shape("L3")
 

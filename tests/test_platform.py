@@ -1,4 +1,4 @@
-"""Tests for roboat.platform: geometry, B, truth M_p / D_p and validation.
+"""Tests for roboat.model.platform: geometry, B, truth M_p / D_p and validation.
 
 Expected values are worked out by hand from the hull geometry of DESIGN §3:
 hull 0.90 m x 0.45 m, cell (i, j) -> hull centre (0.90 i, 0.45 j), thrusters per hull
@@ -22,8 +22,8 @@ from _strategies import polyominoes
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from roboat.platform import SHAPES, Platform, PlatformError, coriolis_matrix
-from roboat.vessel import ROBOAT_HULL
+from roboat.model.platform import SHAPES, Platform, PlatformError, coriolis_matrix
+from roboat.model.vessel import ROBOAT_HULL
 
 M11, M22, M33 = 21.67, 39.08, 14.56
 ZU, ZV, ZR = 23.52, 22.32, 3.762
@@ -339,3 +339,49 @@ def test_platform_matrices_read_only() -> None:
         p.B[0, 0] = 5.0
     with pytest.raises(ValueError):
         p.mass_matrix[0, 0] = 5.0
+
+
+# ---------------------------------------------------------------- stable hull ids
+def test_hull_ids_default_to_the_initial_cell_order_and_survive_reconfiguration():
+    p = Platform.from_shape("L3")
+    assert p.hull_ids == (0, 1, 2)
+    assert p.thruster_names[:4] == ("h0_f1", "h0_f2", "h0_f3", "h0_f4")
+    q = p.without_hull(1)  # the middle hull leaves: the others keep their ids
+    assert q.hull_ids == (0, 2) and q.cell_of(2) == (0, 1)
+    assert q.thruster_names[4:] == ("h2_f1", "h2_f2", "h2_f3", "h2_f4")
+    r = q.with_hull((1, 1))  # a newcomer gets a fresh id, never a recycled one
+    assert r.hull_ids == (0, 2, 3) and r.cell_of(3) == (1, 1)
+    assert r.without_hull_id(0).hull_ids == (2, 3)
+    # the same physical thruster keeps its name while its column in B moves
+    col = r.thruster_names.index("h3_f3")
+    assert np.allclose(r.B[:, col], [0.0, 1.0, r.thruster_positions[col, 0]])
+
+
+def test_hull_map_round_trip_and_json_keys():
+    p = Platform.from_cells([(0, 0), (1, 0), (1, 1)], hull_ids=[7, 3, 5])
+    m = p.hull_map()
+    assert m == {7: (0, 0), 3: (1, 0), 5: (1, 1)}
+    q = Platform.from_hull_map({"5": [1, 1], "3": [1, 0], "7": [0, 0]})
+    assert q.hull_ids == (3, 5, 7) and q.hull_map() == m
+    assert q != p  # same hulls in another column order: B differs
+    assert sorted(zip(q.hull_ids, q.cells)) == sorted(zip(p.hull_ids, p.cells))
+
+
+@pytest.mark.parametrize("ids, msg", [
+    ([0, 0, 1], "unique"), ([0, 1], "one id per cell"), ([0, -1, 2], ">= 0"),
+    ([0, 1.5, 2], ">= 0"), ("012", "string"), ([0, True, 2], ">= 0"),
+])
+def test_bad_hull_ids_are_rejected_with_the_reason(ids, msg):
+    with pytest.raises(PlatformError, match=msg):
+        Platform.from_cells([(0, 0), (1, 0), (0, 1)], hull_ids=ids)
+
+
+def test_bad_hull_map_and_ids():
+    with pytest.raises(PlatformError, match="hull ids must be integers"):
+        Platform.from_hull_map({"a": [0, 0]})
+    with pytest.raises(PlatformError, match="non-empty"):
+        Platform.from_hull_map({})
+    with pytest.raises(PlatformError, match="no hull with id 9"):
+        Platform.from_shape("L3").cell_of(9)
+    with pytest.raises(PlatformError, match="already has it"):
+        Platform.from_shape("L3").with_hull((1, 1), hull_id=2)

@@ -1,4 +1,4 @@
-"""Tests for roboat.plots: every figure is written as a valid PNG and nothing stays open."""
+"""Tests for roboat.viz.plots: every figure is written as a valid PNG and nothing stays open."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import pytest
 matplotlib.use("Agg", force=False)
 import matplotlib.pyplot as plt  # noqa: E402
 
-from roboat.plots import PAPER_MEANS, plot_paper, plot_run  # noqa: E402
-from roboat.reference import Racetrack  # noqa: E402
-from roboat.results import RunResult  # noqa: E402
+from roboat.viz.plots import PAPER_MEANS, plot_paper, plot_run  # noqa: E402
+from roboat.model.reference import Racetrack  # noqa: E402
+from roboat.model.results import RunResult  # noqa: E402
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 RUN_FILES = ["path.png", "error.png"]

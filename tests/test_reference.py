@@ -1,4 +1,4 @@
-"""Tests for roboat.reference (time-parametrised path references)."""
+"""Tests for roboat.model.reference (time-parametrised path references)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from roboat.reference import FigureEight, Racetrack, Reference, Waypoints
+from roboat.model.reference import FigureEight, Racetrack, Reference, Waypoints
 
 R_PAPER = 0.2 / 0.13
 TWO_PI = 2.0 * math.pi

@@ -1,4 +1,4 @@
-"""Tests for roboat.results.RunResult: metrics by hand, save/load round trip."""
+"""Tests for roboat.model.results.RunResult: metrics by hand, save/load round trip."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from roboat.platform import Platform
-from roboat.reference import Racetrack
-from roboat.results import RunResult
+from roboat.model.platform import Platform
+from roboat.model.reference import Racetrack
+from roboat.model.results import RunResult
 from roboat.sim import Plant, Sensors, run_closed_loop
 
 

@@ -10,8 +10,8 @@ step, and the same iterate after the deferred update.
 import numpy as np
 import pytest
 
-from roboat.mhe import NMHE
-from roboat.nmpc import NMPC
+from roboat.control.mhe import NMHE
+from roboat.control.nmpc import NMPC
 
 NOISE = (0.0, 0.0, 0.0, 0.02, 0.02, 0.02)
 
@@ -120,7 +120,7 @@ def test_model_evaluations_between_prepare_and_feedback_leave_the_qp_alone():
 def test_soft_bounds_without_rate_penalty_match_the_vm():
     """Soft state bounds are solved by DAQP on the condensed QP (never by Riccati)."""
     from roboat import Platform, Racetrack
-    from roboat.lbnmpc import LBNMPC
+    from roboat.control.lbnmpc import LBNMPC
     from roboat.sim import Plant, Sensors, run_closed_loop
 
     ref, pf = Racetrack(), Platform.from_shape("single")

@@ -6,10 +6,10 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from roboat import Racetrack
-from roboat.dynamics import cvdm_rhs, rk4
-from roboat.mhe import NMHE
-from roboat.nlp import IpoptOcp
-from roboat.nmpc import NMPC
+from roboat.model.dynamics import cvdm_rhs, rk4
+from roboat.control.mhe import NMHE
+from roboat.ocp.nlp import IpoptOcp
+from roboat.control.nmpc import NMPC
 
 REF = Racetrack()
 

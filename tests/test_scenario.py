@@ -1,4 +1,4 @@
-"""Tests for roboat.scenario (TOML scenario files -> validated Scenario -> simulate)."""
+"""Tests for roboat.study.scenario (TOML scenario files -> validated Scenario -> simulate)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from roboat.platform import SHAPES
-from roboat.reference import FigureEight, Racetrack, Waypoints
-from roboat.scenario import Scenario, ScenarioError, load_scenario, simulate
+from roboat.model.platform import SHAPES
+from roboat.model.reference import FigureEight, Racetrack, Waypoints
+from roboat.study.scenario import Scenario, ScenarioError, load_scenario, simulate
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 EXAMPLE_FILES = sorted(EXAMPLES.glob("*.toml"))
@@ -302,7 +302,7 @@ def test_simulate_named_shapes_build() -> None:
 
 
 def test_lbnmpc_options_reach_the_controller() -> None:
-    from roboat.scenario import load_scenario
+    from roboat.study.scenario import load_scenario
 
     sc = load_scenario({"controller": {"kind": "lbnmpc", "mhe_horizon": 20, "estimate_current": True,
                                        "detect_failures": False, "learn": "alpha_trans_yaw",

@@ -7,9 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from roboat.platform import Platform
-from roboat.reference import Racetrack
-from roboat.sim import Command, Plant, Sensors, Waves, run_closed_loop
+from roboat.model.platform import Platform
+from roboat.model.reference import Racetrack
+from roboat.control import Command
+from roboat.sim import Plant, Sensors, Waves, run_closed_loop
 from roboat.sim.sensors import wrap_angle
 
 M11, ZU = 21.67, 23.52

@@ -16,8 +16,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
-from . import __version__
-from .platform import SHAPES, PlatformError
+from ._version import __version__
+from .model.platform import SHAPES, PlatformError
 
 __all__ = ["main", "build_parser", "ascii_platform"]
 
@@ -65,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser(
         "run", help="simulate one scenario file and save its results",
-        description="Load a TOML scenario (see examples/*.toml and the roboat.scenario "
+        description="Load a TOML scenario (see examples/*.toml and the roboat.study.scenario "
                     "docstring for every key), run it in closed loop with a progress bar on "
                     "stderr, print the metrics, and write metrics.json, meta.json, "
                     "timeseries.csv (times in seconds) and plots (path.png, error.png, and for LB-NMPC "
@@ -92,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     paper = sub.add_parser(
         "paper", help="reproduce the paper's experiments",
-        description="Run the paper's experiment set (roboat.experiments.run_paper: the "
+        description="Run the paper's experiment set (roboat.study.experiments.run_paper: the "
                     "paper's platforms with LB-NMPC and the baseline, repeated over seeds) "
                     "and write its results to the output directory.")
     paper.add_argument("--reps", type=_int_at_least(1), default=10, metavar="N",
@@ -112,7 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     camp = sub.add_parser(
         "campaign", help="run a sweep of scenarios (locally or on a Dask cluster)",
-        description="Run every combination of the axes of a sweep file (see the roboat.campaign "
+        description="Run every combination of the axes of a sweep file (see the roboat.study.campaign "
                     "docstring) as one scenario run each; finished runs are written under "
                     "DIR/runs/ as they complete and skipped on a re-run; the table of axes and "
                     "metrics goes to DIR/results.csv (and results.parquet with pyarrow).")
@@ -226,7 +226,7 @@ def _cmd_shapes(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from . import scenario as sc_mod
+    from .study import scenario as sc_mod
 
     sc = sc_mod.load_scenario(Path(args.scenario))  # ScenarioError is a ValueError: exit 2
     if args.seed is not None:
@@ -262,7 +262,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     written = [out_dir / n for n in ("metrics.json", "meta.json", "timeseries.csv",
                                       "timeseries.parquet") if (out_dir / n).is_file()]
     if args.mcap:
-        from .mcap_log import write_mcap
+        from .viz.mcap_log import write_mcap
 
         try:
             written.append(write_mcap(result, out_dir / "run.mcap"))
@@ -288,7 +288,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _plots(result: Any, reference: Any, out_dir: Path) -> list[Path]:
     try:
-        from . import plots
+        from .viz import plots
 
         return [Path(p) for p in plots.plot_run(result, reference, out_dir)]
     except Exception as exc:  # noqa: BLE001 - plots are optional; the data is saved
@@ -298,7 +298,7 @@ def _plots(result: Any, reference: Any, out_dir: Path) -> list[Path]:
 
 def _cmd_paper(args: argparse.Namespace) -> int:
     try:
-        from . import experiments
+        from .study import experiments
     except ImportError as exc:
         sys.stderr.write(f"{_PROG}: error: the paper experiments are not available ({exc})\n")
         return EXIT_FAILED
@@ -342,7 +342,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
-    from .campaign import load_sweep, run_campaign
+    from .study.campaign import load_sweep, run_campaign
 
     sweep = load_sweep(args.sweep)
     runs = sweep.runs()
@@ -362,7 +362,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
 
 
 def _cmd_animate(args: argparse.Namespace) -> int:
-    from .animate import animate_run
+    from .viz.animate import animate_run
 
     run_dir = Path(args.run_dir)
     if not run_dir.exists():

@@ -26,7 +26,7 @@ current_change     current [E, N] (m/s)             the water current changes
 =================  ===============================  =========================================
 
 Thrusters ``f1``..``f4`` of a hull are its port and starboard forward thrusters and its
-bow and stern lateral thrusters (:mod:`roboat.vessel`); hull ``h`` thruster ``fk`` is
+bow and stern lateral thrusters (:mod:`roboat.model.vessel`); hull ``h`` thruster ``fk`` is
 platform thruster ``4 h + k - 1``. Hull indices refer to the platform's cells at the
 event's time (a latch appends a cell; an unlatch removes one and later hulls move down).
 
@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from ..platform import Platform, PlatformError
+from ..model.platform import Platform, PlatformError
 
 __all__ = ["Event", "EventError", "ThrusterFailure", "SensorDropout", "Outlier",
            "NanMeasurement", "Latch", "Unlatch", "CurrentChange", "EVENT_KINDS", "THRUSTERS",

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from ..platform import Platform
+from ..model.platform import Platform
 from .disturbance import Waves
 
 __all__ = ["Plant"]
@@ -37,7 +37,7 @@ class Plant:
     reverse_efficiency : float
         Fraction of the commanded force a thruster gives in reverse (1 = symmetric).
     quadratic_drag : ndarray (3,), optional
-        Per-hull quadratic drag coefficients, see :func:`roboat.dynamics.truth_rhs`.
+        Per-hull quadratic drag coefficients, see :func:`roboat.model.dynamics.truth_rhs`.
     """
 
     def __init__(self, platform: Platform, x0: np.ndarray | None = None, dt: float = 0.01,

@@ -4,44 +4,17 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import numpy as np
 
-from ..reference import Reference
-from ..results import RunResult
+from ..model.reference import Reference
+from ..control.command import Command, Controller
+from ..model.results import RunResult
 from .plant import Plant
 from .sensors import Sensors
 
-__all__ = ["Command", "Controller", "run_closed_loop"]
-
-
-@dataclass
-class Command:
-    """What a controller returns each sample.
-
-    Only ``forces`` is required; the others are logged when given.
-    """
-
-    forces: np.ndarray
-    tau: np.ndarray | None = None
-    alpha: np.ndarray | float | None = None
-    x_hat: np.ndarray | None = None
-    timing: dict[str, float] = field(default_factory=dict)
-    saturated: bool = False
-
-
-@runtime_checkable
-class Controller(Protocol):
-    """Anything with ``step(t, y) -> Command``.
-
-    ``y = [E, N, psi, r, tau_u, tau_v, tau_r]`` (eq. 10c): the measured pose (heading
-    wrapped to (-pi, pi]) and yaw rate at ``t``, then the generalised force applied
-    over the previous sample. Missing measurements are NaN.
-    """
-
-    def step(self, t: float, y: np.ndarray) -> Command: ...
+__all__ = ["run_closed_loop"]
 
 
 def run_closed_loop(

@@ -4,12 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..model.angles import wrap_angle
+
 __all__ = ["Sensors", "wrap_angle"]
-
-
-def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
-    """Wrap an angle to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(a), 2 * np.pi)
 
 
 class Sensors:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .rti import LsqOcp
+from .problem import LsqOcp
 
 __all__ = ["stage_functions", "condensing_function"]
 

@@ -2,7 +2,7 @@
 
 A conventional comparison for LB-NMPC. It knows the number of hulls (gains and
 feed-forward scale with it) but learns nothing. Allocation is the bounded
-minimum-energy allocation of :mod:`roboat.allocation`.
+minimum-energy allocation of :mod:`roboat.control.allocation`.
 """
 
 from __future__ import annotations
@@ -12,10 +12,10 @@ import time
 import numpy as np
 
 from .allocation import Allocator
-from .platform import Platform
-from .reference import Reference
-from .sim.runner import Command
-from .sim.sensors import wrap_angle
+from .command import Command
+from ..model.angles import wrap_angle
+from ..model.platform import Platform
+from ..model.reference import Reference
 
 __all__ = ["BaselineController"]
 

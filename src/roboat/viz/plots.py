@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from .platform import Platform
-from .reference import Reference
-from .results import RunResult
+from ..model.platform import Platform
+from ..model.reference import Reference
+from ..model.results import RunResult
 
 __all__ = ["plot_run", "plot_paper", "ALPHA_BOUNDS", "TAU_MAX", "PAPER_MEANS"]
 

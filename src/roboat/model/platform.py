@@ -62,6 +62,28 @@ def _as_cell(cell: object, index: int) -> tuple[int, int]:
     return out[0], out[1]
 
 
+def _as_ids(ids: Iterable[object] | None, n: int) -> tuple[int, ...]:
+    if ids is None:
+        return tuple(range(n))
+    if isinstance(ids, (str, bytes)):
+        raise PlatformError(f"hull_ids must be a list of integers >= 0 (got the string {ids!r})")
+    try:
+        items = list(ids)  # type: ignore[call-overload]
+    except TypeError:
+        raise PlatformError(f"hull_ids must be a list of integers >= 0 (got {ids!r})") from None
+    out = []
+    for v in items:
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            raise PlatformError(f"hull_ids must be integers >= 0 (got {v!r} in {items!r})")
+        out.append(int(v))
+    if len(out) != n:
+        raise PlatformError(f"hull_ids must give one id per cell: {n} cells, {len(out)} ids")
+    if len(set(out)) != n:
+        dup = sorted({v for v in out if out.count(v) > 1})
+        raise PlatformError(f"hull_ids must be unique (repeated: {dup})")
+    return tuple(out)
+
+
 def _components(cells: Sequence[tuple[int, int]]) -> list[list[tuple[int, int]]]:
     remaining = set(cells)
     groups = []
@@ -92,18 +114,26 @@ class Platform:
         Parameters of each hull (default: the identified Roboat hull).
     name : str, optional
         A label for reports.
+    hull_ids : iterable of int, optional
+        A stable id per hull (same order as ``cells``; integers >= 0, unique). Default
+        ``0 .. n-1``. Ids are kept when a hull latches or unlatches, so thruster
+        ``h<id>_f<k>`` (:attr:`thruster_names`) is always the same physical thruster while
+        its column in ``B`` may move.
 
     Raises
     ------
     PlatformError
         If there are no cells, a cell is not a pair of integers, two hulls share a
-        cell, or the hulls are not edge-connected.
+        cell, the hulls are not edge-connected, or the hull ids are not unique
+        integers >= 0, one per cell.
     """
 
-    def __init__(self, cells: Iterable[object], hull: Hull = ROBOAT_HULL, name: str | None = None):
+    def __init__(self, cells: Iterable[object], hull: Hull = ROBOAT_HULL, name: str | None = None,
+                 hull_ids: Iterable[object] | None = None):
         if isinstance(cells, (str, bytes)):
             raise PlatformError(f"cells must be a list of (i, j) pairs (got the string {cells!r})")
         parsed = [_as_cell(c, k) for k, c in enumerate(cells)]
+        ids = _as_ids(hull_ids, len(parsed))
         if not parsed:
             raise PlatformError("a platform needs at least one hull (got no cells)")
         seen: dict[tuple[int, int], int] = {}
@@ -121,6 +151,7 @@ class Platform:
                 f"hulls must be edge-connected, but the cells form {len(groups)} separate groups: {desc}"
             )
         self._cells = tuple(parsed)
+        self._ids = ids
         self.hull = hull
         self.name = name if name is not None else f"cells{list(self._cells)}"
 
@@ -137,34 +168,89 @@ class Platform:
 
     @classmethod
     def from_cells(cls, cells: Iterable[object], hull: Hull = ROBOAT_HULL,
-                   name: str | None = None) -> "Platform":
+                   name: str | None = None, hull_ids: Iterable[object] | None = None) -> "Platform":
         """Any valid set of latch-grid cells, e.g. ``[(0, 0), (1, 0), (1, 1)]``."""
-        return cls(cells, hull=hull, name=name)
+        return cls(cells, hull=hull, name=name, hull_ids=hull_ids)
 
-    def with_hull(self, cell: object) -> "Platform":
-        """The platform after a hull latches at ``cell`` (free and edge-adjacent)."""
+    @classmethod
+    def from_hull_map(cls, hull_map: "dict[object, object]", hull: Hull = ROBOAT_HULL,
+                      name: str | None = None) -> "Platform":
+        """A platform from ``{hull id: cell}`` (ids as integers or their decimal strings,
+        as in JSON); hulls are ordered by id."""
+        if not isinstance(hull_map, dict) or not hull_map:
+            raise PlatformError(f"a hull map must be a non-empty {{hull id: [i, j]}} mapping (got {hull_map!r})")
+        ids = []
+        for k in hull_map:
+            if isinstance(k, str) and k.strip().isdigit():
+                ids.append(int(k))
+            elif isinstance(k, (int, np.integer)) and not isinstance(k, bool):
+                ids.append(int(k))
+            else:
+                raise PlatformError(f"hull ids must be integers >= 0 (got {k!r})")
+        order = sorted(range(len(ids)), key=ids.__getitem__)
+        cells = list(hull_map.values())
+        return cls([cells[k] for k in order], hull=hull, name=name, hull_ids=[ids[k] for k in order])
+
+    def with_hull(self, cell: object, hull_id: int | None = None) -> "Platform":
+        """The platform after a hull latches at ``cell`` (free and edge-adjacent); it gets
+        ``hull_id`` (default: one more than the largest id so far)."""
         c = _as_cell(cell, len(self._cells))
         if c in self._cells:
             raise PlatformError(f"cannot latch at {c}: the cell is occupied")
         i, j = c
         if not any(nb in self._cells for nb in ((i + 1, j), (i - 1, j), (i, j + 1), (i, j - 1))):
             raise PlatformError(f"cannot latch at {c}: no edge-adjacent hull in {list(self._cells)}")
-        return Platform(self._cells + (c,), hull=self.hull)
+        new_id = max(self._ids) + 1 if hull_id is None else hull_id
+        if new_id in self._ids:
+            raise PlatformError(f"cannot latch hull id {new_id}: the platform already has it")
+        return Platform(self._cells + (c,), hull=self.hull, hull_ids=self._ids + (new_id,))
 
     def without_hull(self, index: int) -> "Platform":
-        """The platform after hull ``index`` (position in ``cells``) unlatches."""
-        if not isinstance(index, (int, np.integer)) or not 0 <= index < self.n_hulls:
+        """The platform after hull ``index`` (position in ``cells``) unlatches; the other
+        hulls keep their ids."""
+        if not isinstance(index, (int, np.integer)) or isinstance(index, bool) or not 0 <= index < self.n_hulls:
             raise PlatformError(f"hull index must be an integer in [0, {self.n_hulls - 1}] (got {index!r})")
         if self.n_hulls == 1:
             raise PlatformError("cannot unlatch the only hull of a platform")
         cells = self._cells[:index] + self._cells[index + 1:]
-        return Platform(cells, hull=self.hull)
+        ids = self._ids[:index] + self._ids[index + 1:]
+        return Platform(cells, hull=self.hull, hull_ids=ids)
+
+    def without_hull_id(self, hull_id: int) -> "Platform":
+        """The platform after the hull with id ``hull_id`` unlatches."""
+        return self.without_hull(self.index_of(hull_id))
 
     # ------------------------------------------------------------------ geometry
     @property
     def cells(self) -> tuple[tuple[int, int], ...]:
         """Latch-grid cells in the given order."""
         return self._cells
+
+    @property
+    def hull_ids(self) -> tuple[int, ...]:
+        """Stable hull ids, in the order of :attr:`cells`."""
+        return self._ids
+
+    def index_of(self, hull_id: int) -> int:
+        """Position of the hull with id ``hull_id`` in :attr:`cells`."""
+        try:
+            return self._ids.index(int(hull_id))
+        except (ValueError, TypeError):
+            raise PlatformError(f"no hull with id {hull_id!r} (ids: {list(self._ids)})") from None
+
+    def cell_of(self, hull_id: int) -> tuple[int, int]:
+        """The latch-grid cell of the hull with id ``hull_id``."""
+        return self._cells[self.index_of(hull_id)]
+
+    def hull_map(self) -> dict[int, tuple[int, int]]:
+        """``{hull id: cell}``."""
+        return dict(zip(self._ids, self._cells))
+
+    @property
+    def thruster_names(self) -> tuple[str, ...]:
+        """``h<id>_f<k>`` per column of :attr:`B` (k = 1..4 as in the hull's table)."""
+        nt = self.hull.n_thrusters
+        return tuple(f"h{i}_f{k + 1}" for i in self._ids for k in range(nt))
 
     @property
     def n_hulls(self) -> int:
@@ -249,10 +335,12 @@ class Platform:
         return self.hull_offsets[:, None, :] + corners[None]
 
     def __repr__(self) -> str:
-        return f"Platform(name={self.name!r}, cells={list(self._cells)})"
+        ids = "" if self._ids == tuple(range(self.n_hulls)) else f", hull_ids={list(self._ids)}"
+        return f"Platform(name={self.name!r}, cells={list(self._cells)}{ids})"
 
     def __eq__(self, other: object) -> bool:
-        return isinstance(other, Platform) and other._cells == self._cells and other.hull is self.hull
+        return (isinstance(other, Platform) and other._cells == self._cells
+                and other._ids == self._ids and other.hull is self.hull)
 
     def __hash__(self) -> int:
         return hash(self._cells)

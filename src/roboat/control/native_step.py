@@ -1,4 +1,4 @@
-"""One LB-NMPC sample in native code: the common case of :class:`roboat.lbnmpc.LBNMPC`.
+"""One LB-NMPC sample in native code: the common case of :class:`roboat.control.lbnmpc.LBNMPC`.
 
 ``csrc/lbnmpc_step.c`` runs the feedback phase (input-stream check, NMHE gating and
 feedback, NMPC feedback, allocation by the pseudo-inverse) and the preparation phase
@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .codegen import KernelUnavailable, build_plain
+from ..ocp.codegen import KernelUnavailable, build_plain
 
 if TYPE_CHECKING:
     from .lbnmpc import LBNMPC
@@ -60,9 +60,10 @@ _lib: ctypes.CDLL | None = None
 def _library() -> ctypes.CDLL:
     global _lib
     if _lib is None:
-        from .codegen import _CSRC
+        from pathlib import Path
 
-        lib = ctypes.CDLL(str(build_plain(_CSRC / "lbnmpc_step.c", "lbstep")))
+        src = Path(__file__).with_name("csrc") / "lbnmpc_step.c"
+        lib = ctypes.CDLL(str(build_plain(src, "lbstep")))
         for name in ("rb_lb_feedback", "rb_lb_prepare"):
             f = getattr(lib, name)
             f.restype = ctypes.c_int
@@ -79,9 +80,9 @@ def _field(s: _Lb, name: str) -> np.ndarray:
 
 
 class NativeStep:
-    """The native sample of one :class:`~roboat.lbnmpc.LBNMPC` (built by it).
+    """The native sample of one :class:`~roboat.control.lbnmpc.LBNMPC` (built by it).
 
-    Raises :class:`~roboat.codegen.KernelUnavailable` when the configuration is not
+    Raises :class:`~roboat.ocp.codegen.KernelUnavailable` when the configuration is not
     covered (then the controller runs in Python alone).
     """
 

@@ -17,7 +17,7 @@ newest state are final at once, the rest of the iterate is updated at the next
 :meth:`shift`. :meth:`RtiSolver.solve` iterates the same Gauss-Newton step to convergence
 (what the tests compare against IPOPT).
 
-Two backends give the same results: the native kernel (:mod:`roboat.codegen`, generated
+Two backends give the same results: the native kernel (:mod:`roboat.ocp.codegen`, generated
 stage functions + ``csrc/rti_*.c``: a Riccati recursion, or condensing and a
 box-constrained active-set QP when a bound is active), and, without
 a C compiler, the CasADi virtual machine with DAQP. Softened state bounds always use DAQP.
@@ -32,53 +32,11 @@ import casadi as ca
 import daqp
 import numpy as np
 
+from .problem import LsqOcp
+
 __all__ = ["LsqOcp", "RtiSolver", "QpInfo"]
 
 _INF = 1e20
-
-
-@dataclass
-class LsqOcp:
-    """A nonlinear least-squares OCP on the engine.
-
-    Parameters
-    ----------
-    nx, nu, N, n_p, n_p0 : int
-        State, control, interval counts; stage-parameter and initial-parameter sizes.
-    dynamics : casadi.Function
-        ``F(x, u, p) -> x_next`` (one shooting interval).
-    stage_residual : casadi.Function
-        ``r(x, u, p) -> r`` for k = 0..N-1.
-    terminal_residual : casadi.Function
-        ``rN(x, p) -> r`` at k = N (uses stage parameters p_N).
-    initial_residual : casadi.Function, optional
-        ``r0(x, p0) -> r`` on x_0 (arrival cost); needs ``x0_fixed=False``.
-    x0_fixed : bool
-        True for NMPC-type problems where x_0 is given at feedback time.
-    soft_idx : sequence of int
-        State components with (softened) bounds on k = 1..N.
-    soft_weight : tuple of float
-        (linear, quadratic) penalty on each slack.
-    du_weight : ndarray (nu,), optional
-        Weights of the input-rate residual ``W_du (u_k - u_{k-1})``; u_{-1} is ``u_prev``.
-    name : str
-        For messages and code generation.
-    """
-
-    nx: int
-    nu: int
-    N: int
-    n_p: int
-    dynamics: ca.Function
-    stage_residual: ca.Function
-    terminal_residual: ca.Function
-    initial_residual: ca.Function | None = None
-    n_p0: int = 0
-    x0_fixed: bool = True
-    soft_idx: tuple[int, ...] = ()
-    soft_weight: tuple[float, float] = (1e3, 1e4)
-    du_weight: np.ndarray | None = None
-    name: str = "ocp"
 
 
 @dataclass
@@ -225,7 +183,7 @@ class RtiSolver:
         self._info_native = (feedback_time, prepare_time)
 
     def _mark_prepared(self, prepare_time: float) -> None:
-        """The native orchestrator prepared this problem (roboat.native_step)."""
+        """The native orchestrator prepared this problem (roboat.control.native_step)."""
         if self._q_native is None:
             self._q_native = self._qp_views()
         self._q = self._q_native

@@ -14,15 +14,15 @@ from collections.abc import Sequence
 import numpy as np
 
 from .allocation import Allocator
-from .codegen import KernelUnavailable, warn_fallback
-from .dynamics import ParameterSet
+from .command import Command
+from ..ocp.codegen import KernelUnavailable, warn_fallback
+from ..model.dynamics import ParameterSet
 from .fdi import ThrusterMonitor
 from .mhe import NMHE, PAPER_SIGMA
 from .native_step import DONE, PY_ESTIMATE, PY_START, PY_TAU, NativeStep
 from .nmpc import NMPC, Weights
-from .platform import Platform
-from .reference import Reference
-from .sim.runner import Command
+from ..model.platform import Platform
+from ..model.reference import Reference
 
 __all__ = ["LBNMPC", "DEFAULT_PROCESS_NOISE"]
 
@@ -32,7 +32,7 @@ _VMAX = 3.0  # m/s and rad/s: beyond any surface platform of this kind
 def _auto_tau_max(platform: Platform) -> np.ndarray:
     """The paper's |tau| <= 40 for one hull, scaled per axis by the platform's capacity."""
     from .allocation import reachable_tau_box
-    from .platform import Platform as _P
+    from ..model.platform import Platform as _P
 
     one = _P.from_shape("single", hull=platform.hull)
     _, hi1 = reachable_tau_box(one.B, -one.f_max, one.f_max)
@@ -119,7 +119,7 @@ class LBNMPC:
         reach the NMPC (0: none, the paper). The NMHE's own estimate is not changed.
     detect_failures : bool
         Watch the applied force in the input stream for a thruster that gives nothing
-        (:mod:`roboat.fdi`) and allocate around it once found.
+        (:mod:`roboat.control.fdi`) and allocate around it once found.
     estimate_current : bool
         Learn the water current [E, N] with the model parameters (offset-free tracking
         in a current); the NMPC predicts with it.
@@ -131,7 +131,7 @@ class LBNMPC:
         the CasADi virtual machine (same results, slower).
     native_sample : bool
         With ``compiled``: run the common case of a whole sample (feedback and
-        preparation) as one native call each (:mod:`roboat.native_step`); every other
+        preparation) as one native call each (:mod:`roboat.control.native_step`); every other
         case, and ``False``, runs the same steps in Python (the same results to rounding,
         ~1e-14).
     """
@@ -177,7 +177,7 @@ class LBNMPC:
             if process_noise != "default":
                 raise ValueError(f"process_noise must be 'default', None or 6 sigmas (got {process_noise!r})")
             process_noise = DEFAULT_PROCESS_NOISE
-        from .dynamics import parameter_set
+        from ..model.dynamics import parameter_set
 
         pset = _scaled_bounds(parameter_set(learn), platform.n_hulls)
         self._tau_auto = isinstance(tau_max, str)

@@ -1,4 +1,4 @@
-"""The same least-squares OCP as :class:`roboat.rti.RtiSolver`, solved to convergence by
+"""The same least-squares OCP as :class:`roboat.ocp.rti.RtiSolver`, solved to convergence by
 IPOPT through CasADi: the reference for the RTI agreement tests and the benchmarks.
 """
 

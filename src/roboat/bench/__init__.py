@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from .platform import Platform
-from .reference import Racetrack
+from ..model.platform import Platform
+from ..model.reference import Racetrack
 
 __all__ = ["run_bench", "format_bench"]
 
@@ -47,8 +47,8 @@ def _square(n: int) -> Platform:
 
 
 def _build_time() -> dict[str, float]:
-    from . import codegen
-    from .lbnmpc import LBNMPC
+    from ..ocp import codegen
+    from ..control.lbnmpc import LBNMPC
 
     ref = Racetrack()
     old = os.environ.get("XDG_CACHE_HOME")
@@ -90,11 +90,11 @@ def run_bench(steps: int = 1000, sizes: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 6
     acados_python : str, optional
         Python interpreter of a virtual environment with acados' wheel
         (``comma-deps-acados``): acados SQP_RTI is then run on the same NMPC OCP in that
-        environment, in the same benchmark run (:mod:`roboat.peers`).
+        environment, in the same benchmark run (:mod:`roboat.bench.peers`).
     """
-    from .lbnmpc import LBNMPC
-    from .nlp import IpoptOcp
-    from .sim import Plant, Sensors
+    from ..control.lbnmpc import LBNMPC
+    from ..ocp.nlp import IpoptOcp
+    from ..sim import Plant, Sensors
 
     def say(msg: str) -> None:
         if progress:
@@ -193,7 +193,7 @@ def run_bench(steps: int = 1000, sizes: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 6
 
     # ---------------------------------------------------------------- simulation rate
     say("simulation rate of one paper run (L3 lap with the plant)")
-    from .experiments import run_one
+    from ..study.experiments import run_one
 
     t0 = time.perf_counter()
     res = run_one("L3", "lbnmpc", seed)

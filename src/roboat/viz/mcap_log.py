@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from .platform import Platform
-from .results import RunResult
+from ..model.platform import Platform
+from ..model.results import RunResult
 
 __all__ = ["write_mcap"]
 

@@ -14,7 +14,7 @@ Does not import roboat and downloads nothing: it sets ``ACADOS_SOURCE_DIR`` to
 no RPATH), generates and compiles the solver in a temporary directory and runs a closed
 loop on roboat's default racetrack against a numpy RK4 plant of the same model.
 
-OCP (``roboat.nmpc.NMPC``, ``weights="tuned"``, one hull, alpha = 1 as a parameter): state
+OCP (``roboat.control.nmpc.NMPC``, ``weights="tuned"``, one hull, alpha = 1 as a parameter): state
 ``[E, N, psi, u, v, r]``, input ``tau``, ``|tau_i| <= 40``, N = 15, Ts = 0.2 s, ERK4 with one
 step per interval, nonlinear least squares ``||x - x_ref||_Q^2 + ||tau - tau_hold||_R^2``
 (``tau_hold``: roboat's hold-thrust input reference), ``Q = diag(1000, 1000, 300, 0, 0, 0)``,
@@ -39,7 +39,7 @@ import time
 
 import numpy as np
 
-M = (21.67, 39.08, 14.56)  # m11, m22, m33 (roboat.vessel.ROBOAT_HULL)
+M = (21.67, 39.08, 14.56)  # m11, m22, m33 (roboat.model.vessel.ROBOAT_HULL)
 D = (23.52, 22.32, 3.762)  # zeta_u, zeta_v, zeta_r
 N_HOR, TS, TAU_MAX = 15, 0.2, 40.0
 Q = np.array([1000.0, 1000.0, 300.0, 0.0, 0.0, 0.0])
@@ -67,7 +67,7 @@ def setup_acados_env():
 
 
 def cvdm(x, tau, alpha, ops):
-    """``_cvdm`` of roboat.dynamics for the alpha parameter set (A = diag(1/a, 1/a, 1/a^2))."""
+    """``_cvdm`` of roboat.model.dynamics for the alpha parameter set (A = diag(1/a, 1/a, 1/a^2))."""
     psi, u, v, r = x[2], x[3], x[4], x[5]
     a = (1 / alpha, 1 / alpha, 1 / (alpha * alpha))
     c, s = ops.cos(psi), ops.sin(psi)

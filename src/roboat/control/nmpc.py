@@ -19,9 +19,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .dynamics import ParameterSet, cvdm_rhs_sym, hold_thrust_sym, parameter_set, rk4
-from .rti import LsqOcp, RtiSolver
-from .vessel import ROBOAT_HULL, Hull
+from ..model.dynamics import ParameterSet, cvdm_rhs_sym, hold_thrust_sym, parameter_set, rk4
+from ..ocp.problem import LsqOcp
+from ..ocp.rti import RtiSolver
+from ..model.vessel import ROBOAT_HULL, Hull
 
 __all__ = ["NMPC", "Weights", "WEIGHT_PRESETS"]
 

@@ -100,10 +100,10 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-from .platform import SHAPES, Platform, PlatformError
-from .reference import FigureEight, Racetrack, Reference, Waypoints
-from .results import RunResult
-from .sim.events import Event, EventError, events_from_tables
+from ..model.platform import SHAPES, Platform, PlatformError
+from ..model.reference import FigureEight, Racetrack, Reference, Waypoints
+from ..model.results import RunResult
+from ..sim.events import Event, EventError, events_from_tables
 
 __all__ = ["Scenario", "ScenarioError", "load_scenario", "simulate", "PlatformConfig", "PathConfig",
            "SensorsConfig", "WavesConfig", "DisturbanceConfig", "ControllerConfig", "InitialConfig",
@@ -173,7 +173,7 @@ def _vec(n: int | None, what: str, lo: float | None = None, strict: bool = True)
 
 
 def _learn(v: Any) -> str:
-    from .dynamics import PARAMETER_SETS  # imports CasADi: only when the key is given
+    from ..model.dynamics import PARAMETER_SETS  # imports CasADi: only when the key is given
     return _choice(*PARAMETER_SETS)(v)
 
 
@@ -309,7 +309,7 @@ class Scenario:
                       if k != "source" and (k != "events" or self.events)})
 
     def build_platform(self) -> Platform:
-        """The :class:`~roboat.platform.Platform` of ``[platform]``."""
+        """The :class:`~roboat.model.platform.Platform` of ``[platform]``."""
         shape, cells = self.platform.shape, self.platform.cells
         try:
             if shape is not None:
@@ -337,11 +337,11 @@ class Scenario:
         c = self.controller
         try:
             if c.kind == "baseline":
-                from .baseline import BaselineController
+                from ..control.baseline import BaselineController
                 return BaselineController(platform, reference, lookahead=c.lookahead or 0.5,
                                           sway=bool(c.sway))
-            from .dynamics import PARAMETER_SETS
-            from .lbnmpc import LBNMPC
+            from ..model.dynamics import PARAMETER_SETS
+            from ..control.lbnmpc import LBNMPC
             n = PARAMETER_SETS[c.learn or "alpha"].n
             alpha0 = np.broadcast_to(np.atleast_1d(np.asarray(c.alpha0, dtype=float)), (n,))
             kw = {k: getattr(c, k) for k in _CTRL_KEYS["lbnmpc"] if getattr(c, k) is not None}
@@ -410,7 +410,7 @@ def _read_controller(src: str, data: Any) -> ControllerConfig:
                *_CTRL_KEYS[kind]), f'for controller kind "{kind}"', {"lookahead": 0.5, "sway": False})
     if kind == "baseline":
         return ControllerConfig(**{**dict.fromkeys(_CTRL_KEYS["lbnmpc"]), **v})
-    from .dynamics import PARAMETER_SETS
+    from ..model.dynamics import PARAMETER_SETS
     pset = PARAMETER_SETS[v["learn"]]
     a = np.atleast_1d(np.asarray(v["alpha0"], dtype=float))
     if a.size not in (1, pset.n) or np.any(a < pset.lower) or np.any(a > pset.upper):
@@ -509,7 +509,7 @@ def simulate(scenario: Scenario | str | Path | Mapping[str, Any],
         name and learned-parameter names. A failure inside the loop (or Ctrl-C) ends the
         run early with ``completed = False``; the samples so far are kept.
     """
-    from .sim import Plant, Sensors, Waves, run_closed_loop
+    from ..sim import Plant, Sensors, Waves, run_closed_loop
 
     sc = load_scenario(scenario)
     platform, reference = sc.build_platform(), sc.build_reference()

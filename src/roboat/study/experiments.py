@@ -34,9 +34,9 @@ from typing import Any
 
 import numpy as np
 
-from .platform import Platform
-from .reference import Racetrack
-from .results import RunResult, _write_json
+from ..model.platform import Platform
+from ..model.reference import Racetrack
+from ..model.results import RunResult, _write_json
 
 __all__ = ["CONFIGS", "CONTROLLERS", "PAPER_MEAN_ERROR", "PAPER_STEP_MS", "run_one", "run_paper"]
 
@@ -72,17 +72,17 @@ def _controller(spec: dict[str, Any], platform: Platform, reference: Racetrack) 
     if kind == "lbnmpc":
         opts.setdefault("tau_max", 40.0)  # eq. (27), as in the paper's experiments
     if kind == "baseline":
-        from .baseline import BaselineController
+        from ..control.baseline import BaselineController
 
         return BaselineController(platform, reference, **opts)
-    from .lbnmpc import LBNMPC
+    from ..control.lbnmpc import LBNMPC
 
     return LBNMPC(platform, reference, **opts)
 
 
 def run_one(config: str, controller: str, seed: int, duration: float | None = None) -> RunResult:
     """One closed-loop run of the paper scenario: ``config`` shape, ``controller`` variant."""
-    from .sim import Plant, Sensors, run_closed_loop
+    from ..sim import Plant, Sensors, run_closed_loop
 
     if controller not in CONTROLLERS:
         raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)} (got {controller!r})")
@@ -170,7 +170,7 @@ def _progress_printer(total: int, stream: Any = sys.stderr) -> Callable[[str], N
 def _warm_kernels(controllers: Sequence[str], progress: bool) -> None:
     """Construct each controller once in this process: the native kernels are compiled
     into the cache on first use (seconds), so the workers only load them."""
-    from . import codegen
+    from ..ocp import codegen
 
     before = codegen.builds
     t0 = time.perf_counter()
@@ -389,7 +389,7 @@ def summary_markdown(metrics: dict[str, Any]) -> str:
 def _figures(results: dict[tuple[str, str], list[RunResult]], controllers: list[str],
              configs: Sequence[str], outdir: Path) -> None:
     try:
-        from .plots import plot_paper
+        from ..viz.plots import plot_paper
     except Exception as exc:  # noqa: BLE001 - figures are optional, data is not
         print(f"roboat: warning: figures skipped ({exc})", file=sys.stderr)
         return

@@ -1,7 +1,7 @@
 """do-mpc on roboat's NMPC OCP, in roboat's own environment (``roboat bench``, when
 do-mpc is installed: ``pip install do-mpc``; it uses the same CasADi).
 
-The OCP of :class:`roboat.nmpc.NMPC` (``weights="tuned"``, ``input_reference="hold"``):
+The OCP of :class:`roboat.control.nmpc.NMPC` (``weights="tuned"``, ``input_reference="hold"``):
 discrete-time model (RK4 of the CVDM, one step of Ts = 0.2 s), N = 15,
 ``sum ||x - x_r||_Q^2 + ||A(alpha) (tau - tau_hold)||_R^2`` plus the input-rate penalty,
 terminal ``10 Q``, ``|tau_i| <= tau_max``; the reference and the learned alpha enter as
@@ -44,9 +44,9 @@ def run_dompc(states: np.ndarray, times: np.ndarray, alphas: np.ndarray, referen
     import casadi as ca
     import do_mpc
 
-    from ..dynamics import cvdm_rhs_sym, hold_thrust_sym, parameter_set, rk4
-    from ..nmpc import WEIGHT_PRESETS
-    from ..vessel import ROBOAT_HULL
+    from ...model.dynamics import cvdm_rhs_sym, hold_thrust_sym, parameter_set, rk4
+    from ...control.nmpc import WEIGHT_PRESETS
+    from ...model.vessel import ROBOAT_HULL
 
     w = WEIGHT_PRESETS["tuned"]
     pset = parameter_set("alpha")

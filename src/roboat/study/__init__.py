@@ -1,0 +1,1 @@
+"""The study layer: scenario files, the paper's experiments and campaigns (sweeps)."""
