@@ -9,11 +9,13 @@ from hypothesis import given, settings, strategies as st
 
 from roboat.control.nmpc import NMPC
 
+pytestmark = pytest.mark.requires_cc
+
 
 @pytest.fixture(scope="module")
 def boxqp():
-    k = NMPC().solver._kernel
-    fn = k._lib.roboat_boxqp
+    k = NMPC().solver.kernel
+    fn = k.lib.roboat_boxqp
     fn.restype = ctypes.c_int
     fn.argtypes = [ctypes.c_longlong] + [ctypes.c_void_p] * 8 + [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
     return fn

@@ -18,6 +18,9 @@ garbage = st.one_of(
 )
 
 
+_CLOCK = {"t": 0.0}  # the shared controller's clock across hypothesis examples
+
+
 @pytest.fixture(scope="module")
 def ctrl():
     return LBNMPC(_PLATFORM, _REF)
@@ -26,13 +29,13 @@ def ctrl():
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(ys=st.lists(st.lists(garbage, min_size=7, max_size=7), min_size=1, max_size=8))
 def test_garbage_measurements_give_finite_in_limit_commands(ctrl, ys):
-    t0 = getattr(ctrl, "_t_test", 0.0)
+    t0 = _CLOCK["t"]
     for k, y in enumerate(ys):
         cmd = ctrl.step(t0 + 0.2 * k, np.array(y, dtype=float))
         assert np.all(np.isfinite(cmd.forces))
         assert np.all(np.abs(cmd.forces) <= 35.0 + 1e-9)
         assert np.all(np.isfinite(cmd.tau))
-    ctrl._t_test = t0 + 0.2 * len(ys)
+    _CLOCK["t"] = t0 + 0.2 * len(ys)
 
 
 def test_an_outlier_is_rejected_and_tracking_is_unaffected():

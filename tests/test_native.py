@@ -7,6 +7,8 @@ from roboat import Platform, Racetrack
 from roboat.control.lbnmpc import LBNMPC
 from roboat.control.mhe import NMHE
 from roboat.control.nmpc import NMPC
+
+pytestmark = pytest.mark.requires_cc
 from roboat.sim import Plant, Sensors, run_closed_loop
 
 CASES = {
@@ -33,8 +35,8 @@ def test_prepared_qp_equals_the_vm(name):
         s.u_prev = rng.normal(size=s.u_prev.shape)
         s.prepare()
     for key in ("H", "g", "JNT", "rN", "g_all", "Gd3"):
-        scale = max(1.0, np.abs(b._q[key]).max())
-        np.testing.assert_allclose(a._q[key], b._q[key], atol=1e-10 * scale, err_msg=key)
+        scale = max(1.0, np.abs(b.qp_data[key]).max())
+        np.testing.assert_allclose(a.qp_data[key], b.qp_data[key], atol=1e-10 * scale, err_msg=key)
 
 
 def test_closed_loop_is_identical_with_and_without_the_compiler():

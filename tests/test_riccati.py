@@ -13,6 +13,8 @@ import pytest
 from roboat.control.mhe import NMHE
 from roboat.control.nmpc import NMPC
 
+pytestmark = pytest.mark.requires_cc
+
 NOISE = (0.0, 0.0, 0.0, 0.02, 0.02, 0.02)
 
 CASES = {
@@ -46,12 +48,11 @@ def _random_problem(est, seed: int) -> None:
 def _step(est, seed: int, method: str, x0=None):
     _random_problem(est, seed)
     s = est.solver
-    k = s._kernel
+    k = s.kernel
     if method == "riccati":
         s.prepare()
     else:
         k.prepare_full()
-        s._prepared = True
     used = "riccati" if not k.condensed else "condensed"
     pl = s.p[-1].copy()
     pl[:4] += 0.05  # the newest measurement arrives
@@ -96,7 +97,7 @@ def test_violated_bound_falls_back_to_the_condensed_qp():
 def test_active_warm_start_prepares_condensed():
     est = NMHE(process_noise=NOISE)
     _random_problem(est, 4)
-    k = est.solver._kernel
+    k = est.solver.kernel
     k.act[10] = 1  # the last QP ended with a bound active
     est.solver.prepare()
     assert k.condensed

@@ -18,7 +18,7 @@ MOVED: dict[str, str] = {
     f"roboat.{old}": f"roboat.{new}" for old, new in {
         "vessel": "model.vessel", "platform": "model.platform", "dynamics": "model.dynamics",
         "reference": "model.reference", "results": "model.results",
-        "rti": "ocp.rti", "rti_functions": "ocp.rti_functions", "codegen": "ocp.codegen",
+        "rti": "ocp.rti", "rti_functions": "ocp.rti_functions", "codegen": "ocp.build",
         "nlp": "ocp.nlp",
         "allocation": "control.allocation", "fdi": "control.fdi", "baseline": "control.baseline",
         "lbnmpc": "control.lbnmpc", "native_step": "control.native_step", "mhe": "control.mhe",

@@ -47,7 +47,7 @@ def _square(n: int) -> Platform:
 
 
 def _build_time() -> dict[str, float]:
-    from ..ocp import codegen
+    from ..ocp import build as codegen
     from ..control.lbnmpc import LBNMPC
 
     ref = Racetrack()

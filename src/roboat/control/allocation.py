@@ -16,11 +16,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from math import isfinite
-from operator import ge, le
+from operator import le
 
 import daqp
 import numpy as np
 from numpy.typing import ArrayLike
+
+from . import rules
+from .rules import ARRAY, FLOAT
 
 __all__ = ["AllocationResult", "Allocator", "characteristic_length",
            "pseudo_inverse", "reachable_tau_box"]
@@ -236,12 +239,10 @@ class Allocator:
 
         scale = max(1.0, float(np.max(np.abs(np.r_[self._f_min, self._f_max]))))
         tol = _F_TOL_REL * scale
-        self._lo_list = (self._f_min - tol).tolist()
-        self._hi_list = (self._f_max + tol).tolist()
-        self._uniform = bool(np.all(self._f_min == self._f_min[0])
-                             and np.all(self._f_max == self._f_max[0]))
-        self._lo_s0, self._hi_s0 = float(self._f_min[0]), float(self._f_max[0])
-        self._lo_s, self._hi_s = self._lo_s0 - tol, self._hi_s0 + tol
+        self._f_lo_tol, self._f_hi_tol = self._f_min - tol, self._f_max + tol
+        self._B_pinv_T = np.ascontiguousarray(pinv.T)
+        for arr in (self._f_lo_tol, self._f_hi_tol, self._B_pinv_T):
+            arr.flags.writeable = False
         self._contains_zero = (self._f_min <= 0.0) & (self._f_max >= 0.0)
 
         # QP data (precomputed).
@@ -285,6 +286,31 @@ class Allocator:
         """Weights ``w`` of the tau distance ``||diag(w) dtau||`` (read-only)."""
         return self._w
 
+    @property
+    def limits_with_tolerance(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(lo, hi)``: the force limits widened by the solver tolerance; a pseudo-inverse
+        force within them is accepted (read-only)."""
+        return self._f_lo_tol, self._f_hi_tol
+
+    @property
+    def full_rank(self) -> bool:
+        """Whether the working thrusters can produce every tau (else the pseudo-inverse is
+        the least-squares one and its result is checked)."""
+        return self._full_rank
+
+    tau_tolerance = _TAU_TOL_REL
+    """Relative tolerance of reproducing tau (weighted norm)."""
+
+    def without_thruster(self, index: int) -> "Allocator":
+        """A new allocator with thruster ``index`` failed (limits 0, the others share its
+        work)."""
+        n = self._f_max.shape[0]
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < n:
+            raise ValueError(f"thruster index must be an integer in [0, {n - 1}] (got {index!r})")
+        lo, hi = self._f_min.copy(), self._f_max.copy()
+        lo[index] = hi[index] = 0.0
+        return self.with_limits(lo, hi)
+
     # -- API ----------------------------------------------------------------
     def with_limits(self, f_min: ArrayLike | None = None,
                     f_max: ArrayLike | None = None) -> Allocator:
@@ -325,18 +351,10 @@ class Allocator:
             if not np.all(np.isfinite(tau_req)):
                 return self._fallback(tau_req, finite=False)
             return self._qp(tau_req)  # huge but finite
-        f = self._B_pinv.dot(tau_req)
-        fl = f.tolist()
-        if self._uniform:  # scalar limits: cheap list min/max
-            lo, hi = min(fl), max(fl)
-            ok = isfinite(lo + hi) and lo >= self._lo_s and hi <= self._hi_s
-            if ok and (lo < self._lo_s0 or hi > self._hi_s0):
-                np.minimum(np.maximum(f, self._f_min, out=f), self._f_max, out=f)
-        else:  # NaN fails every comparison
-            ok = all(map(ge, fl, self._lo_list)) and all(map(le, fl, self._hi_list))
-            if ok:
-                np.minimum(np.maximum(f, self._f_min, out=f), self._f_max, out=f)
-        if ok:
+        tl = tau_req.tolist()
+        f, ok = rules.allocate_pinv(self._B_pinv_T, tl, self._f_lo_tol, self._f_hi_tol,
+                                    self._f_min, self._f_max, ARRAY)
+        if ok.all():
             achieved = self._B.dot(f)
             if self._full_rank or self._close(achieved, tau_req):
                 return AllocationResult(f, achieved, tau_req, False, "pinv")
@@ -345,8 +363,8 @@ class Allocator:
     # -- internals ----------------------------------------------------------
     def _close(self, achieved: np.ndarray, tau: np.ndarray) -> bool:
         """Whether ``achieved`` reproduces ``tau`` (relative weighted norm)."""
-        e, wt = self._w * (achieved - tau), self._w * tau
-        return float(e.dot(e)) <= _TAU_TOL_REL**2 * max(1.0, float(wt.dot(wt)))
+        return bool(rules.reproduces(achieved.tolist(), tau.tolist(), self._w.tolist(),
+                                     _TAU_TOL_REL, FLOAT))
 
     def _result(self, x: np.ndarray, tau: np.ndarray, method: str) -> AllocationResult:
         f = np.minimum(np.maximum(x, self._f_min), self._f_max)

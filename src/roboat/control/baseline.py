@@ -20,16 +20,6 @@ from ..model.reference import Reference
 __all__ = ["BaselineController"]
 
 
-def _fail(ctrl: object, index: int) -> None:
-    alloc = ctrl.allocator  # type: ignore[attr-defined]
-    n = alloc.f_max.shape[0]
-    if not 0 <= int(index) < n:
-        raise ValueError(f"thruster index must be in [0, {n - 1}] (got {index!r})")
-    lo, hi = alloc.f_min.copy(), alloc.f_max.copy()
-    lo[int(index)] = hi[int(index)] = 0.0
-    ctrl.allocator = alloc.with_limits(lo, hi)  # type: ignore[attr-defined]
-
-
 class BaselineController:
     """LOS guidance + PID, time-indexed like the LB-NMPC.
 
@@ -85,7 +75,7 @@ class BaselineController:
 
     def fail_thruster(self, index: int) -> None:
         """Thruster ``index`` is known to have failed: allocate around it."""
-        _fail(self, index)
+        self.allocator = self.allocator.without_thruster(index)
 
     def step(self, t: float, y: np.ndarray) -> Command:
         """One sample: measurement ``y`` (eq. 10c) -> thruster forces."""

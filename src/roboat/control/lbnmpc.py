@@ -2,39 +2,45 @@
 
 ``step(t, y)`` is ``feedback(t, y)`` (measurement -> thruster command: the only work on
 the latency path) followed by ``prepare()`` (shift and linearise both problems for the
-next sample).
+next sample). The common case of a whole sample runs as one native call
+(:mod:`roboat.control.native_sample`); every other case, and every sample on a machine
+without a C compiler, runs here in Python. Both execute the same rules
+(:mod:`roboat.control.rules`) and update the same state, so a sample can stop natively
+and continue in Python.
 """
 
 from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
 
-from .allocation import Allocator
-from .command import Command
-from ..ocp.codegen import KernelUnavailable, warn_fallback
 from ..model.dynamics import ParameterSet
-from .fdi import ThrusterMonitor
-from .mhe import NMHE, PAPER_SIGMA
-from .native_step import DONE, PY_ESTIMATE, PY_START, PY_TAU, NativeStep
-from .nmpc import NMPC, Weights
 from ..model.platform import Platform
 from ..model.reference import Reference
+from ..ocp.build import KernelUnavailable, warn_fallback
+from . import rules
+from .allocation import Allocator, reachable_tau_box
+from .clock import STAMP_TOLERANCE, is_planned_sample
+from .command import Command
+from .fdi import ThrusterMonitor
+from .mhe import NMHE, PAPER_SIGMA
+from .native_sample import DONE, PY_ESTIMATE, PY_START, PY_TAU, NativeSample
+from .nmpc import NMPC, Weights
+from .rules import FLOAT
 
 __all__ = ["LBNMPC", "DEFAULT_PROCESS_NOISE"]
 
-_VMAX = 3.0  # m/s and rad/s: beyond any surface platform of this kind
+_HAVE_SENT, _FAILURES, _NATIVE, _PYTHON = range(4)  # native_sample.SAMPLE_COUNTERS
+_UNPLANNED_WARN = 3  # consecutive samples off the plan's clock before saying so
 
 
 def _auto_tau_max(platform: Platform) -> np.ndarray:
     """The paper's |tau| <= 40 for one hull, scaled per axis by the platform's capacity."""
-    from .allocation import reachable_tau_box
-    from ..model.platform import Platform as _P
-
-    one = _P.from_shape("single", hull=platform.hull)
+    one = Platform.from_shape("single", hull=platform.hull)
     _, hi1 = reachable_tau_box(one.B, -one.f_max, one.f_max)
     _, hip = reachable_tau_box(platform.B, -platform.f_max, platform.f_max)
     return 40.0 * hip / hi1
@@ -49,6 +55,7 @@ def _scaled_bounds(pset: ParameterSet, n_hulls: int) -> ParameterSet:
     up = tuple(max(u, 2.0 * n_hulls) for u in pset.upper[: pset.n_model]) + pset.upper[pset.n_model:]
     return replace(pset, upper=up)
 
+
 DEFAULT_PROCESS_NOISE = (0.0, 0.0, 0.0, 0.02, 0.02, 0.02)
 """Per-sample sigma of the NMHE's process noise on (E, N, psi, u, v, r): lets a model that
 one alpha cannot make exact (multi-hull platforms) fit the data without biasing the state
@@ -56,16 +63,20 @@ estimate. Measured (4 shapes x 2 seeds, one lap): noise on the velocities alone 
 same accuracy as adding 0.005 on the pose (0.0341 vs 0.0340 m) with a 3x smaller NMHE QP."""
 
 
-def _as_measurement(y: np.ndarray) -> np.ndarray:
-    if type(y) is not np.ndarray or y.dtype != np.float64 or y.ndim != 1:
-        try:
-            y = np.asarray(y, dtype=float).reshape(-1)
-        except (TypeError, ValueError):
-            raise ValueError("measurement y must be numbers [E, N, psi, r, tau_u, tau_v, tau_r] "
-                             f"(got {y!r:.80})") from None
-    if y.shape[0] < 4:
-        raise ValueError(f"measurement y must have at least 4 entries [E, N, psi, r] (got {y.shape[0]})")
-    return y
+def _as_measurement(y: object) -> np.ndarray:
+    """``y`` as a float vector of one of the two measurement forms (else a clear error)."""
+    if type(y) is np.ndarray and y.dtype == np.float64 and y.ndim == 1 and y.shape[0] in (4, 7):
+        return y
+    try:
+        arr = np.asarray(y, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError("measurement y must be numbers: [E, N, psi, r] or "
+                         f"[E, N, psi, r, tau_u, tau_v, tau_r] (got {y!r:.80})") from None
+    if arr.ndim != 1 or arr.shape[0] not in (4, 7):
+        raise ValueError("measurement y must have 4 entries [E, N, psi, r] (no thrust echo: the "
+                         "estimator uses the commanded tau) or 7 [E, N, psi, r, tau_u, tau_v, "
+                         f"tau_r] (with the tau applied over the last sample); got shape {arr.shape}")
+    return arr
 
 
 class LBNMPC:
@@ -131,7 +142,7 @@ class LBNMPC:
         the CasADi virtual machine (same results, slower).
     native_sample : bool
         With ``compiled``: run the common case of a whole sample (feedback and
-        preparation) as one native call each (:mod:`roboat.control.native_step`); every other
+        preparation) as one native call each (:mod:`roboat.control.native_sample`); every other
         case, and ``False``, runs the same steps in Python (the same results to rounding,
         ~1e-14).
     """
@@ -220,7 +231,7 @@ class LBNMPC:
                         input_reference=input_reference, tau_max=tau_max, area=area,
                         speed_limits=speed_limits, integrator_steps=integrator_steps,
                         compiled=compiled)
-        self.allocator = Allocator(platform.B, -platform.f_max, platform.f_max)
+        self._allocator = Allocator(platform.B, -platform.f_max, platform.f_max)
         self.detect_failures = bool(detect_failures)
         if not (math.isfinite(param_filter) and param_filter >= 0):
             raise ValueError(f"param_filter must be a time constant >= 0 s (got {param_filter!r})")
@@ -229,28 +240,91 @@ class LBNMPC:
         self._monitor = ThrusterMonitor(platform.B)
         self._f_prev: np.ndarray | None = None
         self.detected_failures: list[int] = []
+        """Thrusters (indices over the platform at the time) found failed by the monitor."""
+        self.fault_log: list[dict] = []
+        """One entry per thruster found failed: sample time ``t``, ``thruster`` index and its
+        stable ``name`` (``h<id>_f<k>``)."""
         self.param_names = self.mhe.pset.names
+        self.counters = np.zeros(4, dtype=np.int64)
+        """This controller's counters (:data:`~roboat.control.native_sample.SAMPLE_COUNTERS`:
+        a command was sent, solver failures, samples done natively, samples done in Python),
+        the one place both executions of a sample update them."""
+        self._tau_sent = np.zeros(3)  # the generalised force the last command achieved
         self._started = False
-        self._t_next = 0.0
-        self._t_planned: float | None = None
-        self._tau_applied_py = np.zeros(3)
+        # the plan's clock: sample k is at anchor + k dt (no drift over long runs)
+        self._anchor = 0.0
+        self._k = 0             # the next planned sample
+        self._k_fed = 0         # the last sample fed back
+        self._advance = False   # whether that sample was the planned one
+        self._reference_changed = False
+        self._unplanned_run = 0
+        self._warned_unplanned = False
         self._ref_cache: tuple[float, np.ndarray] | None = None
-        self._solver_failures = 0
         self.last: Command | None = None
-        self._prep_times = {"mhe_prepare": 0.0, "nmpc_prepare": 0.0, "prepare": 0.0}
-        self._fast: NativeStep | None = None
+        self._prep_times = (0.0, 0.0, 0.0)  # mhe, nmpc, whole preparation before this sample
+        self._fast: NativeSample | None = None
         if compiled and native_sample:
-            try:
-                self._fast = NativeStep(self)
-            except KernelUnavailable as exc:
-                if self.mhe.solver.backend == "compiled" and self.mpc.solver.backend == "compiled" \
-                        and not self.mpc.solver._ns:
+            ms, cs = self.mhe.solver, self.mpc.solver
+            if hasattr(ms, "kernel") and hasattr(cs, "kernel") and not self.mpc.soft_bounds:
+                try:
+                    self._fast = NativeSample(
+                        ms.kernel, cs.kernel, settings=self.mhe.settings_array,
+                        w_meas=self.mhe.w_meas, gate_counters=self.mhe.counters,
+                        q_run=self.mpc.q_run, tau_sent=self._tau_sent, counters=self.counters,
+                        allocator=self._allocator)
+                except KernelUnavailable as exc:
                     warn_fallback(f"native LB-NMPC sample unavailable ({exc})")
+
+
+    # ------------------------------------------------------------------ state
+    @property
+    def reference(self) -> Reference:
+        """The path being tracked (a new one takes effect at the next preparation)."""
+        return self._reference
+
+    @reference.setter
+    def reference(self, ref: Reference) -> None:
+        if not hasattr(ref, "sample"):
+            raise TypeError(f"reference must be a roboat Reference (got {type(ref).__name__})")
+        self._reference = ref
+        self._ref_cache = None
+        self._reference_changed = True
+
+    @property
+    def allocator(self) -> Allocator:
+        """Thrust allocation over the platform's working thrusters."""
+        return self._allocator
+
+    @allocator.setter
+    def allocator(self, alloc: Allocator) -> None:
+        self._allocator = alloc
+        if self._fast is not None:
+            self._fast.set_allocator(alloc)
+
+    @property
+    def solver_failures(self) -> int:
+        """Samples in which a QP failed or a command was not finite."""
+        return int(self.counters[_FAILURES])
 
     @property
     def dropped_measurements(self) -> int:
         """Samples whose pose measurement was missing or rejected."""
         return self.mhe.dropped_measurements
+
+    @property
+    def rejected_measurements(self) -> int:
+        """Measurements rejected as implausible by the NMHE's gates."""
+        return self.mhe.rejected_measurements
+
+    @property
+    def native(self) -> bool:
+        """Whether the common case of a sample runs as one native call."""
+        return self._fast is not None
+
+    @property
+    def sample_counts(self) -> dict[str, int]:
+        """How many samples ran their feedback natively and how many in Python."""
+        return {"native": int(self.counters[_NATIVE]), "python": int(self.counters[_PYTHON])}
 
     # ------------------------------------------------------------------ reconfiguration
     def set_platform(self, platform: Platform) -> None:
@@ -269,8 +343,7 @@ class LBNMPC:
             self.mhe.solver.ubx0[6:6 + nm] = np.maximum(self.mhe.solver.ubx0[6:6 + nm], pset.upper[:nm])
         self._monitor = ThrusterMonitor(platform.B)
         self._f_prev = None
-        if self._fast is not None:
-            self._fast.s.have_f_prev = 0
+        self.counters[_HAVE_SENT] = 0
         if self._started and np.any(delta != 0.0):
             # the estimator's window and the plan describe the old CM: move them with it
             for s in (self.mhe.solver, self.mpc.solver):
@@ -286,97 +359,199 @@ class LBNMPC:
             m.prepare()
             self.mpc.solver.prepare()
 
-    @property
-    def rejected_measurements(self) -> int:
-        """Measurements rejected as implausible by the NMHE's gates."""
-        return self.mhe.rejected_measurements
-
     def fail_thruster(self, index: int) -> None:
         """Thruster ``index`` (0-based over the platform) is known to have failed: it is
         removed from allocation and the others take its share."""
-        from .baseline import _fail
-
-        _fail(self, index)
+        self.allocator = self.allocator.without_thruster(index)
 
     # ------------------------------------------------------------------ phases
-    def feedback(self, t: float, y: np.ndarray) -> Command:
-        """Measurement ``y = [E, N, psi, r, tau_u, tau_v, tau_r]`` -> thruster forces."""
+    def step(self, t: float, y: np.ndarray) -> Command:
+        """:meth:`feedback` then :meth:`prepare` (one controller sample).
+
+        The command's ``timing`` then holds this sample's feedback and the preparation
+        that followed it (``total`` = the whole sample's compute). Used separately,
+        :meth:`feedback` reports the preparation done before it.
+        """
         t0 = time.perf_counter()
         y = _as_measurement(y)
         fast = self._fast
-        stage = PY_START
-        if fast is not None and self._started and self._fast_ready():
-            stage = fast.feedback(y)
+        on_plan = self._started and self._on_plan(t)
+        if fast is not None and on_plan and self._filt_gain == 1.0 and not self._reference_changed:
+            # the common case as one native call: feedback and the preparation after it
+            ts = self._plan_time(self._k)
+            fast.xref_last[:] = self._ref_end(self._plan_time(self._k + 1 + self.mpc.N))
+            stage = fast.step(y)
             if stage == DONE:
-                return self._fast_command(t, t0)
-            self._fast_pull(stage)
-        return self._feedback_from(stage, t, y, t0)
+                return self._native_step_command(ts, t0)
+            cmd = self._feedback_from(stage, ts, y, t0)
+        else:
+            cmd = self._feedback(t, y, t0, on_plan)
+        self.prepare()
+        m_pr, c_pr, pr = self._prep_times
+        tm = cmd.timing
+        tm["mhe_prepare"], tm["nmpc_prepare"], tm["prepare"] = m_pr, c_pr, pr
+        tm["mhe"], tm["nmpc"] = tm["mhe_feedback"] + m_pr, tm["nmpc_feedback"] + c_pr
+        tm["total"] = time.perf_counter() - t0
+        return cmd
 
-    def _feedback_from(self, stage: int, t: float, y: np.ndarray, t0: float) -> Command:
-        """The feedback phase in Python, from where the native sample stopped."""
+    def feedback(self, t: float, y: np.ndarray) -> Command:
+        """Measurement -> thruster forces (the latency path).
+
+        Parameters
+        ----------
+        t : float
+            The measurement's time stamp (s). A stamp within
+            :data:`~roboat.control.clock.STAMP_TOLERANCE` ``* dt`` of the planned sample
+            time is that sample (the estimator treats the offset as noise); a larger gap
+            re-plans the horizon from ``t``.
+        y : array_like
+            ``[E, N, psi, r]`` (no thrust echo: the estimator uses the commanded tau) or
+            ``[E, N, psi, r, tau_u, tau_v, tau_r]`` with the generalised force applied over
+            the previous sample (eq. 10c; a difference from the commanded one is a fault
+            the estimator and the thruster monitor use). Heading wrapped or not; a missing
+            channel is NaN.
+        """
+        t0 = time.perf_counter()
+        return self._feedback(t, _as_measurement(y), t0)
+
+    def _feedback(self, t: float, y: np.ndarray, t0: float, on_plan: bool | None = None) -> Command:
         fast = self._fast
-        tm = fast.times if stage > PY_START else None  # type: ignore[union-attr]
+        if on_plan is None:
+            on_plan = self._started and self._on_plan(t)
+        if on_plan:
+            ts = self._plan_time(self._k)
+            if fast is not None and self._filt_gain == 1.0:
+                stage = fast.feedback(y)
+                if stage == DONE:
+                    return self._native_command(ts, t0)
+                return self._feedback_from(stage, ts, y, t0)
+            return self._feedback_from(PY_START, ts, y, t0)
+        # the first sample (it starts the plan at t) or one off the plan's clock (re-plans)
+        planned = not self._started
+        self._anchor, self._k = float(t), 0
+        return self._feedback_from(PY_START, t, y, t0, planned=planned)
+
+    def _on_plan(self, t: float) -> bool:
+        """Whether a sample stamped ``t`` is the planned one (else say so once if it keeps
+        happening: every such sample re-plans the horizon and runs in Python)."""
+        if is_planned_sample(t, self._plan_time(self._k), self.dt):
+            self._unplanned_run = 0
+            return True
+        self._unplanned_run += 1
+        if self._unplanned_run >= _UNPLANNED_WARN and not self._warned_unplanned:
+            self._warned_unplanned = True
+            warnings.warn(f"LBNMPC: {self._unplanned_run} samples in a row were not dt = {self.dt:g} s "
+                          f"after the previous one (within {STAMP_TOLERANCE:g} dt); each re-plans "
+                          "the horizon in Python (slower). Call step/feedback once per dt with the "
+                          "measurement's time stamp in seconds.", RuntimeWarning, stacklevel=3)
+        return False
+
+    def _feedback_from(self, stage: int, ts: float, y: np.ndarray, t0: float,
+                       planned: bool = True) -> Command:
+        """The feedback phase in Python, from where the native sample stopped (``ts``: the
+        sample's time on the plan's clock; ``planned``: it is the sample the preparation
+        was made for, so the next preparation advances the plan by one step)."""
+        fast = self._fast
+        self.counters[_PYTHON] += 1
         if stage == PY_START:
-            x_hat, p_hat = self._estimate(t, y)
+            x_hat, p_hat = self._estimate(ts, y)
             t1 = time.perf_counter()
             t_mhe = t1 - t0
         else:
-            x_hat, p_hat = fast.x_hat.copy(), fast.p_hat.copy()  # type: ignore[union-attr]
-            t_mhe, t1 = float(tm[0]), time.perf_counter()  # type: ignore[index]
+            z = fast.z_hat  # type: ignore[union-attr]
+            x_hat, p_hat = z[:6].copy(), z[6:].copy()
+            t_mhe, t1 = float(fast.times[0]), time.perf_counter()  # type: ignore[union-attr]
         if stage <= PY_ESTIMATE:
             if not all(map(math.isfinite, x_hat.tolist() + p_hat.tolist())):
-                x_hat, p_hat = self._recover_estimator(t, y)
-            if abs(x_hat[3]) > _VMAX or abs(x_hat[4]) > _VMAX or abs(x_hat[5]) > _VMAX:
-                x_hat = x_hat.copy()  # an implausible velocity estimate never reaches the NMPC
-                np.clip(x_hat[3:], -_VMAX, _VMAX, out=x_hat[3:])
+                x_hat, p_hat = self._recover_estimator(y)
+            x_hat = np.array(rules.clip_velocity(x_hat.tolist(), rules.VELOCITY_BOUND, FLOAT))
             tau = self._control(x_hat, p_hat)
             t2 = time.perf_counter()
             t_mpc = t2 - t1
-        else:  # (the native feedback clipped the velocity estimate)
+        else:  # the native feedback ran the controller
             tau = fast.tau.copy()  # type: ignore[union-attr]
-            t_mpc, t2 = float(tm[1]), time.perf_counter()  # type: ignore[index]
-        if not (math.isfinite(tau[0]) and math.isfinite(tau[1]) and math.isfinite(tau[2])):
-            self._solver_failures += 1
+            t_mpc, t2 = float(fast.times[1]), time.perf_counter()  # type: ignore[union-attr]
+        restarted = not (math.isfinite(tau[0]) and math.isfinite(tau[1]) and math.isfinite(tau[2]))
+        if restarted:
+            self.counters[_FAILURES] += 1
             tau = np.zeros(3)
-            self._restart_mpc(t, x_hat, p_hat)
+            self._restart_mpc(ts, x_hat, p_hat)
         res = self.allocator.allocate(tau)
-        self._set_applied(res.tau, res.forces)
+        self._tau_sent[:] = res.tau
+        self.counters[_HAVE_SENT] = 1
+        self._f_prev = res.forces
         t3 = time.perf_counter()
-        timing = {
-            "mhe_feedback": t_mhe, "nmpc_feedback": t_mpc, "allocation": t3 - t2,
-            "feedback": t3 - t0, **self._prep_times,
-        }
-        self._t_next = t + self.dt
-        cmd = Command(forces=res.forces, tau=tau, alpha=p_hat, x_hat=x_hat, timing=timing,
-                      saturated=res.saturated)
+        self._k_fed, self._advance = self._k, planned and not restarted
+        return self._command(res.forces, tau, p_hat, x_hat, res.saturated,
+                             (t_mhe, t_mpc, t3 - t2), t0, time.perf_counter())
+
+    def _command(self, forces: np.ndarray, tau: np.ndarray, p_hat: np.ndarray, x_hat: np.ndarray,
+                 saturated: bool, fb: tuple[float, float, float], t0: float, t_end: float) -> Command:
+        """The command with its timing (the one place the timing keys are made)."""
+        m_pr, c_pr, pr = self._prep_times
+        feedback = t_end - t0
+        cmd = Command(forces=forces, tau=tau, alpha=p_hat, x_hat=x_hat, saturated=saturated, timing={
+            "mhe_feedback": fb[0], "nmpc_feedback": fb[1], "allocation": fb[2], "feedback": feedback,
+            "mhe_prepare": m_pr, "nmpc_prepare": c_pr, "prepare": pr,
+            "mhe": fb[0] + m_pr, "nmpc": fb[1] + c_pr, "total": feedback + pr})
         self.last = cmd
-        return self._finish_timing(cmd, t0)
+        return cmd
+
+    def _native_command(self, ts: float, t0: float) -> Command:
+        fast = self._fast
+        assert fast is not None
+        z = fast.z_hat
+        forces = fast.forces.copy()
+        self._f_prev = forces
+        self._k_fed, self._advance = self._k, True
+        tm = fast.times
+        return self._command(forces, fast.tau.copy(), z[6:].copy(), z[:6].copy(), False,
+                             (float(tm[0]), float(tm[1]), float(tm[2])), t0, time.perf_counter())
+
+    def _native_step_command(self, ts: float, t0: float) -> Command:
+        fast = self._fast
+        assert fast is not None
+        if fast.prepare_code:
+            raise RuntimeError(f"RTI kernel failed in preparation (code {fast.prepare_code})")
+        t1 = time.perf_counter()
+        m_fb, c_fb, al, m_pr, c_pr = fast.times.tolist()
+        self._k_fed, self._advance = self._k, True
+        self._k += 1
+        self._prep_times = (m_pr, c_pr, m_pr + c_pr)
+        z = fast.z_hat
+        forces = fast.forces.copy()
+        self._f_prev = forces
+        fb = (t1 - t0) - (m_pr + c_pr)  # Python before the call + the native feedback
+        cmd = Command(forces=forces, tau=fast.tau.copy(), alpha=z[6:].copy(), x_hat=z[:6].copy(),
+                      saturated=False, timing={
+                          "mhe_feedback": m_fb, "nmpc_feedback": c_fb, "allocation": al,
+                          "feedback": fb, "mhe_prepare": m_pr, "nmpc_prepare": c_pr,
+                          "mhe": m_fb + m_pr, "nmpc": c_fb + c_pr})
+        self.last = cmd
+        self._ref_prefetch(self._plan_time(self._k + 1 + self.mpc.N))  # off the latency path
+        t2 = time.perf_counter()
+        cmd.timing["prepare"] = m_pr + c_pr + (t2 - t1)
+        cmd.timing["total"] = t2 - t0
+        return cmd
 
     def _estimate(self, t: float, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Input-stream check (fault detection) and the NMHE's feedback, in Python."""
         if not self._started:
             self._start(t, y)
         tau_measured = None
-        if y.shape[0] >= 7 and self._f_prev is not None:
-            # the input stream: was the force we sent the force applied? (Python floats:
-            # cheaper than numpy for three numbers, and inf/nan simply fail the test)
-            ta, tm = self._tau_applied.tolist(), y[4:7].tolist()
-            g2 = 0.0
-            for a_, m_ in zip(ta, tm):
-                d_ = a_ - m_
-                g2 += d_ * d_ if abs(d_) < 1e150 else math.inf
-            if not g2 <= 1e-12 * (1.0 + ta[0] * ta[0] + ta[1] * ta[1] + ta[2] * ta[2]):
+        if y.shape[0] >= 7 and self.counters[_HAVE_SENT]:
+            as_sent, usable = rules.applied_as_sent(self._tau_sent.tolist(), y[4:7].tolist(), FLOAT)
+            if not as_sent:
                 tau_measured = y[4:7]
-                if self.detect_failures and math.isfinite(g2):
+                if self.detect_failures and usable and self._f_prev is not None:
                     idx = self._monitor.update(self._f_prev, tau_measured,
                                                self.allocator.f_max > self.allocator.f_min)
                     if idx is not None:
                         self.fail_thruster(idx)
                         self.detected_failures.append(idx)
-        x_hat, p_hat = self.mhe.feedback(y[:4], tau_measured=tau_measured)
-        if self._fast is not None:
-            self._fast.counters_from(self.mhe)
-        return x_hat, p_hat
+                        self.fault_log.append({"t": float(t), "thruster": int(idx),
+                                               "name": self.platform.thruster_names[idx]})
+        return self.mhe.feedback(y[:4], tau_measured=tau_measured)
 
     def _control(self, x_hat: np.ndarray, p_hat: np.ndarray) -> np.ndarray:
         """The NMPC's feedback, in Python."""
@@ -391,203 +566,53 @@ class LBNMPC:
             tau = self.mpc.feedback(x_hat, p_hat)
         if self.mpc.solver.n_failures != fail_before or self.mhe.solver.info.ok is False:
             # the QP failed: the shifted previous plan's first input is used
-            self._solver_failures += 1
+            self.counters[_FAILURES] += 1
         return tau
-
-    def _finish_timing(self, cmd: Command, t0: float) -> Command:
-        tm = cmd.timing
-        tm["mhe"] = tm["mhe_feedback"] + tm["mhe_prepare"]
-        tm["nmpc"] = tm["nmpc_feedback"] + tm["nmpc_prepare"]
-        tm["feedback"] = time.perf_counter() - t0
-        tm["total"] = tm["feedback"] + tm["prepare"]
-        return cmd
-
-    # ------------------------------------------------------------------ native sample
-    @property
-    def reference(self) -> Reference:
-        """The path being tracked (assigning a new one takes effect at the next sample)."""
-        return self._reference
-
-    @reference.setter
-    def reference(self, ref: Reference) -> None:
-        self._reference = ref
-        self._ref_cache = None
-
-    @property
-    def solver_failures(self) -> int:
-        """Samples in which a QP failed or a command was not finite."""
-        fast = self._fast
-        return self._solver_failures + (int(fast.s.solver_failures) if fast is not None else 0)
-
-    @property
-    def allocator(self) -> Allocator:
-        """Thrust allocation over the platform's working thrusters."""
-        return self._allocator
-
-    @allocator.setter
-    def allocator(self, alloc: Allocator) -> None:
-        self._allocator = alloc
-        if getattr(self, "_fast", None) is not None:
-            try:
-                self._fast.set_allocator(alloc)
-            except KernelUnavailable:  # beyond what the native sample covers: Python only
-                self._disable_fast()
-
-    def _disable_fast(self) -> None:
-        """Stop using the native sample; Python carries on from the same state."""
-        fast = self._fast
-        if fast is None:
-            return
-        self._tau_applied_py = fast.tau_applied.copy()
-        self._solver_failures += int(fast.s.solver_failures)
-        self._fast = None
-
-    @property
-    def _tau_applied(self) -> np.ndarray:
-        """The generalised force achieved by the last command."""
-        fast = self._fast
-        return fast.tau_applied.copy() if fast is not None else self._tau_applied_py
-
-    def _set_applied(self, tau: np.ndarray, forces: np.ndarray) -> None:
-        self._tau_applied_py = tau
-        self._f_prev = forces
-        if self._fast is not None:
-            self._fast.tau_applied[:] = tau
-            self._fast.s.have_f_prev = 1
-
-    def _fast_ready(self) -> bool:
-        m, c = self.mhe.solver, self.mpc.solver
-        if self.mhe._settings_version != self._fast.settings_version:  # type: ignore[union-attr]
-            self._fast.sync_settings(self)  # type: ignore[union-attr]
-        return (m._prepared and c._prepared and m._pending is None and c._pending is None
-                and self._filt_gain == 1.0)
-
-    def _fast_pull(self, stage: int) -> None:
-        """The native feedback stopped after some stages: bring Python's state level."""
-        fast = self._fast
-        assert fast is not None
-        if stage >= PY_ESTIMATE:
-            fast.counters_to(self.mhe)
-            self.mhe.solver._mark_fed_back(float(fast.times[0]))
-        if stage >= PY_TAU:
-            self.mpc.solver._mark_fed_back(float(fast.times[1]))
-
-    def _fast_command(self, t: float, t0: float) -> Command:
-        fast = self._fast
-        assert fast is not None
-        tm = fast.times
-        m, c = self.mhe.solver, self.mpc.solver
-        m._mark_fed_back(float(tm[0]))
-        c._mark_fed_back(float(tm[1]))
-        self.mhe.n_samples += 1
-        self.mhe._rejected_run = self.mhe._missing_run = 0
-        forces = fast.forces.copy()
-        self._f_prev = forces
-        self._t_next = t + self.dt
-        timing = {"mhe_feedback": float(tm[0]), "nmpc_feedback": float(tm[1]),
-                  "allocation": float(tm[2]), "feedback": 0.0, **self._prep_times}
-        cmd = Command(forces=forces, tau=fast.tau.copy(), alpha=fast.p_hat.copy(),
-                      x_hat=fast.x_hat.copy(), timing=timing, saturated=False)
-        self.last = cmd
-        return self._finish_timing(cmd, t0)
 
     def prepare(self) -> None:
         """Shift both horizons and linearise them for the next sample."""
         t0 = time.perf_counter()
-        advance = self._t_planned is not None and abs(self._t_next - self._t_planned - self.dt) < 1e-9
+        self._k = self._k_fed + 1
+        t_next = self._plan_time(self._k)
+        t_end = self._plan_time(self._k + self.mpc.N)
+        advance = self._advance and not self._reference_changed
         fast = self._fast
-        if advance and fast is not None and self._fast_ready_prepare():
+        if advance and fast is not None and self._started:
             # the usual case: one sample later, only the new end of the horizon is new
-            fast.xref_last[:] = self._ref_end(self._t_next + self.mpc.N * self.dt)
+            fast.xref_last[:] = self._ref_end(t_end)
             rc = fast.prepare()
             if rc:
                 raise RuntimeError(f"RTI kernel failed in preparation (code {rc})")
-            tm = fast.times
-            self.mhe.solver._mark_prepared(float(tm[3]))
-            self.mpc.solver._mark_prepared(float(tm[4]))
-            self._t_planned = self._t_next
-            self._prep_times = {"mhe_prepare": float(tm[3]), "nmpc_prepare": float(tm[4]),
-                                "prepare": time.perf_counter() - t0}
+            self._prep_times = (float(fast.times[3]), float(fast.times[4]), time.perf_counter() - t0)
             return
-        self.mhe.prepare(self._tau_applied)
+        self.mhe.prepare(self._tau_sent)
         t1 = time.perf_counter()
         if advance:
-            self.mpc.advance(self._ref_end(self._t_next + self.mpc.N * self.dt), self._tau_applied)
+            self.mpc.advance(self._ref_end(t_end), self._tau_sent)
         else:
-            xr = self.reference.sample(self._t_next, self.mpc.N, self.dt)
-            self.mpc.prepare(xr, self._tau_applied)
-        self._t_planned = self._t_next
+            xr = self.reference.sample(t_next, self.mpc.N, self.dt)
+            self.mpc.prepare(xr, self._tau_sent)
+            self._reference_changed = False
         t2 = time.perf_counter()
-        self._prep_times = {"mhe_prepare": t1 - t0, "nmpc_prepare": t2 - t1, "prepare": t2 - t0}
+        self._prep_times = (t1 - t0, t2 - t1, t2 - t0)
 
-    def _fast_ready_prepare(self) -> bool:
-        m, c = self.mhe.solver, self.mpc.solver
-        return m._pending is None and c._pending is None and self._started
+    # ------------------------------------------------------------------ reference
+    def _plan_time(self, k: int) -> float:
+        """Time of sample ``k`` on the plan's clock."""
+        return self._anchor + k * self.dt
 
-    def step(self, t: float, y: np.ndarray) -> Command:
-        """:meth:`feedback` then :meth:`prepare` (one controller sample).
-
-        The command's ``timing`` then holds this sample's feedback and the preparation
-        that followed it (``total`` = the whole sample's compute). Used separately,
-        :meth:`feedback` reports the preparation done before it.
-        """
-        t0 = time.perf_counter()
-        fast = self._fast
-        t_next = t + self.dt
-        if (fast is not None and self._started and self._t_planned is not None
-                and abs(t_next - self._t_planned - self.dt) < 1e-9 and self._fast_ready()):
-            # the common case as one native call: feedback and the preparation after it
-            y = _as_measurement(y)
-            fast.xref_last[:] = self._ref_end(t_next + self.mpc.N * self.dt)
-            stage = fast.step(y)
-            if stage == DONE:
-                return self._fast_step_command(t, t0)
-            self._fast_pull(stage)
-            cmd = self._feedback_from(stage, t, y, t0)
-        else:
-            cmd = self.feedback(t, y)
-        self.prepare()
-        tm = cmd.timing
-        tm.update(self._prep_times)
-        tm["mhe"] = tm["mhe_feedback"] + tm["mhe_prepare"]
-        tm["nmpc"] = tm["nmpc_feedback"] + tm["nmpc_prepare"]
-        tm["total"] = time.perf_counter() - t0
-        return cmd
-
-    def _fast_step_command(self, t: float, t0: float) -> Command:
-        fast = self._fast
-        assert fast is not None
-        t1 = time.perf_counter()
-        if fast.prepare_code:
-            raise RuntimeError(f"RTI kernel failed in preparation (code {fast.prepare_code})")
-        m_fb, c_fb, al, m_pr, c_pr = fast.times.tolist()
-        est = self.mhe
-        est.solver._mark_sample(m_fb, m_pr)
-        self.mpc.solver._mark_sample(c_fb, c_pr)
-        est.n_samples += 1
-        est._rejected_run = est._missing_run = 0
-        forces = fast.forces.copy()
-        x_hat, p_hat, tau = fast.results()
-        self._f_prev = forces
-        self._t_next = self._t_planned = t + self.dt
-        fb = (t1 - t0) - (m_pr + c_pr)  # Python before the call + the native feedback
-        self._prep_times = {"mhe_prepare": m_pr, "nmpc_prepare": c_pr, "prepare": m_pr + c_pr}
-        cmd = Command(forces=forces, tau=tau, alpha=p_hat, x_hat=x_hat, saturated=False, timing={
-            "mhe_feedback": m_fb, "nmpc_feedback": c_fb, "allocation": al, "feedback": fb,
-            "mhe_prepare": m_pr, "nmpc_prepare": c_pr, "mhe": m_fb + m_pr, "nmpc": c_fb + c_pr})
-        self.last = cmd
-        self._ref_prefetch(self._t_next + self.dt + self.mpc.N * self.dt)  # off the latency path
-        t2 = time.perf_counter()
-        cmd.timing["prepare"] = m_pr + c_pr + (t2 - t1)
-        cmd.timing["total"] = t2 - t0
-        return cmd
+    @property
+    def planned_time(self) -> float:
+        """When the next sample is planned (s): a measurement stamped within
+        :data:`~roboat.control.clock.STAMP_TOLERANCE` ``* dt`` of it is that sample."""
+        return self._plan_time(self._k)
 
     def _ref_prefetch(self, t: float) -> None:
         """Sample the next block of reference states now if ``t`` is not in the block."""
         c = self._ref_cache
         if c is not None:
             idx = round((t - c[0]) / self.dt)
-            if 0 <= idx < c[1].shape[0] and abs(c[0] + idx * self.dt - t) <= 1e-9:
+            if 0 <= idx < c[1].shape[0] and abs(c[0] + idx * self.dt - t) <= 1e-6 * self.dt:
                 return
         self._ref_cache = (t, self.reference.sample(t, 63, self.dt))
 
@@ -599,26 +624,22 @@ class LBNMPC:
         return block[round((t - t0) / self.dt)]
 
     # ------------------------------------------------------------------ internals
-    def _recover_estimator(self, t: float, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _recover_estimator(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The NMHE iterate became non-finite: restart it from the last good estimate."""
-        self._solver_failures += 1
+        self.counters[_FAILURES] += 1
         last = self.last
         if last is not None and last.x_hat is not None and np.isfinite(last.x_hat).all():
-            start = np.array([last.x_hat[0], last.x_hat[1], last.x_hat[2], last.x_hat[5]])
+            start = np.array(rules.measurement(last.x_hat))
             p = np.asarray(last.alpha, dtype=float)
         else:
             start = np.nan_to_num(np.asarray(y[:4], dtype=float))
             p = self.mhe.p_init
         self.mhe.initialize(start, p)
-        if self._fast is not None:
-            self._fast.counters_from(self.mhe)
         return self.mhe.x_hat, self.mhe.p_hat
 
     def _restart_mpc(self, t: float, x_hat: np.ndarray, p_hat: np.ndarray) -> None:
         xr = self.reference.sample(t, self.mpc.N, self.dt)
         self.mpc.initialize(x_hat, p_hat, xr)
-        self._t_planned = t - self.dt
-
 
     def _start(self, t: float, y: np.ndarray) -> None:
         ym = y[:4].copy()
@@ -630,5 +651,6 @@ class LBNMPC:
         xr = self.reference.sample(t, self.mpc.N, self.dt)
         x0 = np.array([ym[0], ym[1], ym[2], 0.0, 0.0, ym[3]])
         self.mpc.initialize(x0, self.mhe.p_init, xr)
-        self._t_planned = t
+        self._anchor, self._k = float(t), 0
+        self._reference_changed = False
         self._started = True

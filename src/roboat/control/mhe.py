@@ -21,9 +21,11 @@ import casadi as ca
 import numpy as np
 
 from ..model.dynamics import ParameterSet, cvdm_rhs_sym, parameter_set, rk4
+from ..model.vessel import ROBOAT_HULL, Hull
 from ..ocp.problem import LsqOcp
 from ..ocp.rti import RtiSolver
-from ..model.vessel import ROBOAT_HULL, Hull
+from . import rules
+from .rules import FLOAT, MHE_STAGE, GateSettings
 
 __all__ = ["NMHE", "PAPER_ARRIVAL_VAR", "PAPER_SIGMA"]
 
@@ -34,7 +36,6 @@ PAPER_ARRIVAL_VAR = (10.0, 10.0, 6.28, 1.0, 1.0, 10.0)
 parameter set)."""
 
 _NY = 4  # measured rows: E, N, psi, r
-_RANGE = (1e5, 1e5, 1e4, 10.0)  # a measurement beyond these is not a measurement
 
 
 class NMHE:
@@ -121,7 +122,7 @@ class NMHE:
             self.process_noise = pn if self._w_idx.size else None
         self.solver = RtiSolver(self._build(int(integrator_steps)), compiled=compiled)
         s = self.solver
-        vmax = np.array([3.0, 3.0, 3.0])
+        vmax = np.full(3, rules.VELOCITY_BOUND)
         s.lbx0 = np.concatenate([np.full(3, -1e20), -vmax, lo])
         s.ubx0 = np.concatenate([np.full(3, 1e20), vmax, hi])
         if self.fixed_params:
@@ -130,41 +131,59 @@ class NMHE:
         if self.process_noise is not None:
             s.lbu = -10 * self.process_noise[self._w_idx]
             s.ubu = 10 * self.process_noise[self._w_idx]
-        self.n_samples = 0
-        self.dropped_measurements = 0
-        self.rejected_measurements = 0
-        self.tau_corrections = 0
-        self._rejected_run = 0
-        self._missing_run = 0
-        self._settings_version = 0
-        self.gates = (float(outlier_gate), float(heading_gate), float(yaw_rate_gate))
+        self.counters = np.zeros(len(rules.GATE_COUNTERS), dtype=np.int64)
+        """The estimator's counters (:data:`~roboat.control.rules.GATE_COUNTERS`), in the one
+        place both executions of a sample update them."""
+        self.settings_array = np.array(GateSettings(Ts=self.Ts), dtype=float)
+        """The gating settings (:class:`~roboat.control.rules.GateSettings` order), read by
+        both executions of a sample; change them through :attr:`gates` and
+        :attr:`resync_after`."""
+        self.gates = (outlier_gate, heading_gate, yaw_rate_gate)
         self.resync_after = resync_after
 
     # ------------------------------------------------------------------ gating settings
     @property
+    def settings(self) -> GateSettings:
+        """What the estimator accepts as a measurement."""
+        return GateSettings(*self.settings_array.tolist())
+
+    @property
     def gates(self) -> tuple[float, float, float]:
         """Innovation gates (position m, heading rad, yaw rate rad/s)."""
-        return self._gates
+        s = self.settings_array
+        return float(s[0]), float(s[1]), float(s[2])
 
     @gates.setter
     def gates(self, value: Sequence[float]) -> None:
-        g = tuple(float(v) for v in value)
-        if len(g) != 3 or not all(v > 0 for v in g):
+        try:
+            g = tuple(float(v) for v in value)
+        except (TypeError, ValueError):
+            g = ()
+        if len(g) != 3 or not all(math.isfinite(v) and v > 0 for v in g):
             raise ValueError(f"outlier_gate, heading_gate and yaw_rate_gate must be 3 numbers > 0 (got {value!r})")
-        self._gates = g  # type: ignore[assignment]
-        self._settings_version += 1
+        self.settings_array[:3] = g
 
     @property
     def resync_after(self) -> int:
         """Consecutive rejections after which measurements are trusted again."""
-        return self._resync_after
+        return int(self.settings_array[3])
 
     @resync_after.setter
     def resync_after(self, value: int) -> None:
-        if isinstance(value, bool) or int(value) != value or value < 1:
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer)) or int(value) != value or value < 1:
             raise ValueError(f"resync_after must be an integer >= 1 (got {value!r})")
-        self._resync_after = int(value)
-        self._settings_version += 1
+        self.settings_array[3] = int(value)
+
+    # ------------------------------------------------------------------ counters
+    def _counter(i: int, doc: str):  # type: ignore[misc]
+        return property(lambda self: int(self.counters[i]), doc=doc)
+
+    n_samples = _counter(0, "Samples fused so far.")
+    dropped_measurements = _counter(3, "Samples whose pose measurement was missing or rejected.")
+    rejected_measurements = _counter(4, "Measurements rejected as implausible by the gates.")
+    tau_corrections = _counter(5, "Intervals re-linearised with a measured force that differed "
+                                  "from the one sent.")
+    del _counter
 
     # ------------------------------------------------------------------ model
     def _build(self, steps: int) -> LsqOcp:
@@ -172,8 +191,8 @@ class NMHE:
         nw = int(self._w_idx.size)
         z = ca.SX.sym("z", nz)
         w = ca.SX.sym("w", nw)
-        p = ca.SX.sym("p", _NY + _NY + 3)  # y, weights, tau
-        y, wt, tau = p[:_NY], p[_NY:2 * _NY], p[2 * _NY:]
+        p = ca.SX.sym("p", MHE_STAGE.n)
+        y, wt, tau = p[MHE_STAGE.y], p[MHE_STAGE.w], p[MHE_STAGE.tau]
         x, par = z[:6], z[6:]
         xn = rk4(lambda xx, uu: cvdm_rhs_sym(xx, uu, par, hull, pset), x, tau, self.Ts, steps)
         if nw:
@@ -181,7 +200,7 @@ class NMHE:
             sel[self._w_idx, np.arange(nw)] = 1.0
             xn = xn + ca.mtimes(ca.DM(sel), w)
         F = ca.Function("mhe_F", [z, w, p], [ca.vertcat(xn, par)])
-        h = ca.vertcat(x[0], x[1], x[2], x[5])
+        h = ca.vertcat(*rules.measurement(x))
         res = wt * (y - h)
         if nw:
             res_stage = ca.vertcat(res, w / self.process_noise[self._w_idx])
@@ -191,7 +210,7 @@ class NMHE:
         rN = ca.Function("mhe_rN", [z, p], [res])
         p0 = ca.SX.sym("p0", 2 * nz)
         r0 = ca.Function("mhe_r0", [z, p0], [p0[nz:] * (z - p0[:nz])])
-        return LsqOcp(nx=nz, nu=nw, N=self.N, n_p=2 * _NY + 3, dynamics=F, stage_residual=r,
+        return LsqOcp(nx=nz, nu=nw, N=self.N, n_p=MHE_STAGE.n, dynamics=F, stage_residual=r,
                       terminal_residual=rN, initial_residual=r0, n_p0=2 * nz,
                       x0_fixed=False, name="mhe")
 
@@ -216,12 +235,10 @@ class NMHE:
         s.x[:] = z0
         s.u[:] = 0.0
         s.p[:] = 0.0
-        s.p[:, :_NY] = z0[[0, 1, 2, 5]]
-        s.p[-1, _NY:2 * _NY] = self.w_meas  # the newest sample is linearised as measured
+        s.p[:, MHE_STAGE.y] = rules.measurement(z0)
+        s.p[-1, MHE_STAGE.w] = self.w_meas  # the newest sample is linearised as measured
         s.p0 = np.concatenate([z0, self.w_arrival])
-        self.n_samples = 0
-        self._rejected_run = 0
-        self._missing_run = 0
+        self.counters[:3] = 0  # n_samples, rejected_run, missing_run
         s.prepare()
 
     def feedback(self, y: np.ndarray, tau_measured: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -240,50 +257,25 @@ class NMHE:
         last interval is re-linearised with it before the QP.
         """
         s = self.solver
-        if tau_measured is not None and self.n_samples:
+        c = self.counters
+        if tau_measured is not None and c[0]:
             self._use_measured_tau(tau_measured)
-        xN = s.x[-1]
-        pred = (float(xN[0]), float(xN[1]), float(xN[2]), float(xN[5]))
-        vals = [float(v) for v in y[:_NY]]
-        # finite and physically possible (positions within 100 km, yaw rate below 10 rad/s)
-        ok = [math.isfinite(v) and abs(v) <= lim for v, lim in zip(vals, _RANGE)]
-        if ok[2]:  # unwrap the sensor's heading against the prediction
-            d = (vals[2] - pred[2] + math.pi) % (2 * math.pi) - math.pi
-            vals[2] = pred[2] + d
-        if self.n_samples and self._rejected_run < self.resync_after:
-            g = self.gates
-            bad = False
-            # the position gate widens while no position arrives (0.5 m/s of drift)
-            gate_pos = g[0] + 0.5 * self.Ts * self._missing_run
-            if ok[0] and ok[1] and math.hypot(vals[0] - pred[0], vals[1] - pred[1]) > gate_pos:
-                ok[0] = ok[1] = False
-                bad = True
-            if ok[2] and abs(vals[2] - pred[2]) > g[1]:
-                ok[2], bad = False, True
-            if ok[3] and abs(vals[3] - pred[3]) > g[2]:
-                ok[3], bad = False, True
-            if bad:
-                self.rejected_measurements += 1
-            self._rejected_run = self._rejected_run + 1 if bad else 0
-        else:
-            self._rejected_run = 0
+        pred = rules.measurement(s.x[-1].tolist())
+        vals, ok, bad, c[1], c[2] = rules.gate([float(v) for v in y[:_NY]], pred, int(c[0]),
+                                               int(c[1]), int(c[2]), self.settings, FLOAT)
+        if bad:
+            c[4] += 1
         if not (ok[0] and ok[1] and ok[2]):
-            self.dropped_measurements += 1
-        self._missing_run = 0 if (ok[0] and ok[1]) else self._missing_run + 1
+            c[3] += 1
         pl = s.p[-1]  # the newest stage's data, written in place
+        pl[:] = rules.mhe_measured_stage(pl.tolist(), vals, ok, pred, self.w_meas.tolist(), FLOAT)
         # The QP was prepared with every channel of the newest sample weighted: the
         # residual is then affine in the data and feedback is exact. A channel that did
-        # not arrive (or was rejected) needs its weight removed: re-linearise (rare path).
+        # not arrive (or was rejected) has its weight removed: re-linearise (rare path).
         if not (ok[0] and ok[1] and ok[2] and ok[3]):
-            wm = self.w_meas
-            for i in range(_NY):
-                pl[i] = vals[i] if ok[i] else pred[i]
-                pl[_NY + i] = wm[i] if ok[i] else 0.0
             s.prepare()
-        else:
-            pl[0], pl[1], pl[2], pl[3] = vals
         s.feedback(p_last=pl)
-        self.n_samples += 1
+        c[0] += 1
         return self.x_hat, self.p_hat
 
     def _use_measured_tau(self, tau_measured: np.ndarray) -> None:
@@ -292,18 +284,16 @@ class NMHE:
         t_m = [float(v) for v in tau_measured[:3]]
         if not all(math.isfinite(v) and abs(v) < 1e4 for v in t_m):
             return
-        assumed = s.p[N - 1, 2 * _NY:]
+        assumed = s.p[N - 1, MHE_STAGE.tau]
         if max(abs(t_m[i] - assumed[i]) for i in range(3)) <= 1e-6 * (1.0 + max(abs(v) for v in t_m)):
             return
         s.iterate()
-        s.p[N - 1, 2 * _NY:] = t_m
+        s.p[N - 1, MHE_STAGE.tau] = t_m
         z_pred = s.dynamics(s.x[N - 1], np.zeros(s.ocp.nu), s.p[N - 1])
         s.x[N] = z_pred
-        pl = s.p[N]
-        pl[:_NY] = z_pred[[0, 1, 2, 5]]
-        pl[_NY:2 * _NY] = self.w_meas
+        s.p[N] = rules.mhe_new_stage(z_pred.tolist(), self.w_meas.tolist())
         s.prepare()
-        self.tau_corrections += 1
+        self.counters[5] += 1
 
     def prepare(self, tau_applied: np.ndarray) -> None:
         """Shift the window after ``tau_applied`` was sent, and linearise.
@@ -313,12 +303,8 @@ class NMHE:
         at feedback time exactly.
         """
         s = self.solver
-        # the interval that starts now is driven by the force just sent
-        s.p[-1, 2 * _NY:] = tau_applied
+        s.p[-1] = rules.mhe_sent_stage(s.p[-1].tolist(), [float(v) for v in tau_applied])
         # arrival prior = estimate of the new window start; predict past the window
-        s.shift_estimator(clear_from=2 * _NY)
-        xN = s.x[-1]
-        pl = s.p[-1]
-        pl[0], pl[1], pl[2], pl[3] = xN[0], xN[1], xN[2], xN[5]
-        pl[_NY:2 * _NY] = self.w_meas
+        s.shift_estimator(clear_from=MHE_STAGE.n)
+        s.p[-1] = rules.mhe_new_stage(s.x[-1].tolist(), self.w_meas.tolist())
         s.prepare()

@@ -22,11 +22,11 @@ import numpy as np
 from ..model.dynamics import ParameterSet, cvdm_rhs_sym, hold_thrust_sym, parameter_set, rk4
 from ..ocp.problem import LsqOcp
 from ..ocp.rti import RtiSolver
+from . import rules
+from .rules import FLOAT, MPC_STAGE
 from ..model.vessel import ROBOAT_HULL, Hull
 
 __all__ = ["NMPC", "Weights", "WEIGHT_PRESETS"]
-
-_NP_STAGE = 6 + 6 + 3 + 1  # x_ref, sqrt(Q), sqrt(R_base), tau_ref switch
 
 
 @dataclass(frozen=True)
@@ -133,7 +133,8 @@ class NMPC:
         s = self.solver
         s.lbu, s.ubu = -self.tau_max, self.tau_max.copy()
         s.lbx, s.ubx = np.asarray(lbx), np.asarray(ubx)
-        self._q = np.sqrt(np.asarray(weights.Q, float))
+        self.q_run = np.sqrt(np.asarray(weights.Q, float))
+        """sqrt(Q) of a running stage (read by both executions of a sample)."""
         self._qN = np.sqrt(np.asarray(weights.Q, float) * weights.terminal)
         self._r = np.sqrt(np.asarray(weights.R, float))
         self._mode = 1.0 if input_reference == "hold" else 0.0
@@ -143,9 +144,9 @@ class NMPC:
         hull, pset = self.hull, self.pset
         z = ca.SX.sym("z", self.nz)
         u = ca.SX.sym("tau", 3)
-        p = ca.SX.sym("p", _NP_STAGE)
+        p = ca.SX.sym("p", MPC_STAGE.n)
         x, par = z[:6], z[6:]
-        xr, q, rw, mode = p[:6], p[6:12], p[12:15], p[15]
+        xr, q, rw, mode = p[MPC_STAGE.xref], p[MPC_STAGE.q], p[MPC_STAGE.r], p[MPC_STAGE.mode]
         xn = rk4(lambda xx, uu: cvdm_rhs_sym(xx, uu, par, hull, pset), x, u, self.Ts, steps)
         F = ca.Function("mpc_F", [z, u, p], [ca.vertcat(xn, par)])
         tau_ref = mode * hold_thrust_sym(xr[3:6], par, hull, pset, psi=xr[2])
@@ -153,11 +154,16 @@ class NMPC:
         res = ca.vertcat(q * (x - xr), rw * a_vec * (u - tau_ref))
         r = ca.Function("mpc_r", [z, u, p], [res])
         rN = ca.Function("mpc_rN", [z, p], [q * (x - xr)])
-        return LsqOcp(nx=self.nz, nu=3, N=self.N, n_p=_NP_STAGE, dynamics=F, stage_residual=r,
+        return LsqOcp(nx=self.nz, nu=3, N=self.N, n_p=MPC_STAGE.n, dynamics=F, stage_residual=r,
                       terminal_residual=rN, x0_fixed=True, soft_idx=soft_idx, du_weight=du,
                       name="nmpc")
 
     # ------------------------------------------------------------------ API
+    @property
+    def soft_bounds(self) -> bool:
+        """Whether the NMPC has softened state bounds (area, speed limits)."""
+        return bool(self.solver.ocp.soft_idx)
+
     def set_reference(self, x_ref: np.ndarray, psi_now: float | None = None) -> None:
         """Set the reference over the horizon, shape (N+1, 6).
 
@@ -170,18 +176,18 @@ class NMPC:
         if psi_now is not None:
             xr[:, 2] += 2 * np.pi * np.round((psi_now - xr[0, 2]) / (2 * np.pi))
         s = self.solver
-        s.p[:, :6] = xr
-        s.p[:, 6:12] = self._q
-        s.p[-1, 6:12] = self._qN
-        s.p[:, 12:15] = self._r
-        s.p[:, 15] = self._mode
+        s.p[:, MPC_STAGE.xref] = xr
+        s.p[:, MPC_STAGE.q] = self.q_run
+        s.p[-1, MPC_STAGE.q] = self._qN
+        s.p[:, MPC_STAGE.r] = self._r
+        s.p[:, MPC_STAGE.mode] = self._mode
 
     def initialize(self, x0: np.ndarray, p: np.ndarray, x_ref: np.ndarray) -> None:
         """Cold start: the reference as state guess, the holding thrust as input guess."""
         s = self.solver
         s.discard_pending()
         self.set_reference(x_ref, psi_now=float(x0[2]))
-        s.x[:, :6] = s.p[:, :6]
+        s.x[:, :6] = s.p[:, MPC_STAGE.xref]
         s.x[0, :6] = x0
         s.x[:, 6:] = p
         s.u[:] = 0.0
@@ -196,7 +202,7 @@ class NMPC:
         s.feedback(x0=z0)
         u0 = s.u[0]
         if not s.info.ok:  # the shifted previous plan: keep it inside the bounds
-            np.clip(u0, s.lbu, s.ubu, out=u0)
+            u0[:] = rules.clip(u0.tolist(), s.lbu.tolist(), s.ubu.tolist(), FLOAT)
         return u0.copy()
 
     def prepare(self, x_ref_next: np.ndarray, u_applied: np.ndarray) -> None:
@@ -213,10 +219,7 @@ class NMPC:
         s = self.solver
         s.u_prev = u_applied
         s.shift()
-        p = s.p
-        N = self.N
-        p[N - 1, 6:12] = self._q  # the old terminal stage becomes a running stage
-        p[N, :6] = x_ref_last
-        psi_prev = p[N - 1, 2]
-        p[N, 2] += 2 * np.pi * round((psi_prev - p[N, 2]) / (2 * np.pi))
+        p, N = s.p, self.N
+        p[N - 1], p[N] = rules.mpc_new_terminal(p[N - 1].tolist(), p[N].tolist(),
+                                                [float(v) for v in x_ref_last], self.q_run.tolist(), FLOAT)
         s.prepare()

@@ -10,8 +10,8 @@ _WHERE = {
     "LsqOcp": "problem",
     "RtiSolver": "rti",
     "QpInfo": "rti",
-    "KernelUnavailable": "codegen",
-    "cache_dir": "codegen",
+    "KernelUnavailable": "build",
+    "cache_dir": "build",
     "IpoptOcp": "nlp",
 }
 

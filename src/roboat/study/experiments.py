@@ -170,7 +170,7 @@ def _progress_printer(total: int, stream: Any = sys.stderr) -> Callable[[str], N
 def _warm_kernels(controllers: Sequence[str], progress: bool) -> None:
     """Construct each controller once in this process: the native kernels are compiled
     into the cache on first use (seconds), so the workers only load them."""
-    from ..ocp import codegen
+    from ..ocp import build as codegen
 
     before = codegen.builds
     t0 = time.perf_counter()

@@ -3,7 +3,15 @@
  * the one-pointer phases (rb_ocp.h) that choose between the two QP paths. */
 
 /* ---------------------------------------------------------------- one-pointer phases
- * (rb_ocp.h: the same buffers as the calls above, filled once by roboat.codegen) */
+ * (rb_ocp.h: the same buffers as the calls above, filled once by roboat.ocp.kernel). Each
+ * phase keeps the context's state: prepared, pending, status, failures, phase times. */
+#include <time.h>
+
+static double rb_clock(void) {
+  struct timespec ts;
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
 
 static int rb_prepare_condensed(rb_ocp* o) {
   o->method = 0;
@@ -36,17 +44,21 @@ static int rb_condense_prepared(rb_ocp* o) {
 /* Condensed preparation (H, G, ...: what the Python side reads as the QP data). Refused
  * (-20) while an update of the iterate is pending. */
 int roboat_ocp_condense(rb_ocp* o, int a, int b) {
+  double t0 = rb_clock();
+  int rc;
   (void)a; (void)b;
   if (o->pending) return -20;
-  return rb_prepare_condensed(o);
+  rc = rb_prepare_condensed(o);
+  o->prepared = rc == 0;
+  o->t_prepare = rb_clock() - t0;
+  return rc;
 }
 
 /* Preparation: Riccati when the problem allows it and no bound is active in the warm
  * start, else condensed. */
-int roboat_ocp_prepare(rb_ocp* o, int a, int b) {
+static int rb_prepare(rb_ocp* o) {
   rb_int i;
   int ric = o->rwork != 0 && (o->Wdu == 0 || NFREE == 0);
-  (void)a; (void)b;
   if (ric) {
     roboat_bounds(o->dims, o->X, o->U, o->lbx0, o->ubx0, o->lbu, o->ubu, o->lb, o->ub);
     for (i = 0; i < NW && ric; ++i) {
@@ -69,11 +81,21 @@ int roboat_ocp_prepare(rb_ocp* o, int a, int b) {
   return rb_prepare_condensed(o);
 }
 
+int roboat_ocp_prepare(rb_ocp* o, int a, int b) {
+  double t0 = rb_clock();
+  int rc;
+  (void)a; (void)b;
+  rc = rb_prepare(o);
+  o->prepared = rc == 0;
+  o->t_prepare = rb_clock() - t0;
+  return rc;
+}
+
 /* Feedback (dx0 already in o->dx0 when fixed_x0): solve the QP; on success u_0 and x_N
  * are updated at once and the rest waits for the next shift (pending); on failure the
  * iterate is kept, the warm start forgotten and the failure counted. Returns the QP
  * status (>= 1 iterations, < 0 failure). */
-int roboat_ocp_feedback(rb_ocp* o, int fixed_x0, int use_term) {
+static int rb_feedback(rb_ocp* o, int fixed_x0, int use_term) {
   rb_int i;
   int rc = 0;
   if (o->method == 1) {
@@ -101,6 +123,14 @@ done:
   return rc;
 }
 
+int roboat_ocp_feedback(rb_ocp* o, int fixed_x0, int use_term) {
+  double t0 = rb_clock();
+  int rc = rb_feedback(o, fixed_x0, use_term);
+  o->prepared = 0;
+  o->t_feedback = rb_clock() - t0;
+  return rc;
+}
+
 /* Apply a pending update (either path) without shifting. */
 static void rb_apply_pending(rb_ocp* o, int fixed_x0) {
   if (!o->pending) return;
@@ -114,6 +144,7 @@ static void rb_apply_pending(rb_ocp* o, int fixed_x0) {
  * o->xlast if use_xlast, else predicted by the model with the last input. */
 int roboat_ocp_shift(rb_ocp* o, int fixed_x0, int do_shift) {
   rb_apply_pending(o, fixed_x0);
+  o->prepared = 0;
   if (!do_shift) return 0;
   return roboat_shift(o->dims, o->X, o->U, o->P, o->G, o->gx, o->dw, 0, 0, 1, o->act,
                       do_shift == 2 ? o->xlast : 0, o->work);
@@ -123,6 +154,7 @@ int roboat_ocp_shift(rb_ocp* o, int fixed_x0, int do_shift) {
 int roboat_ocp_mhe_shift(rb_ocp* o, int c0, int b) {
   (void)b;
   rb_apply_pending(o, 0);
+  o->prepared = 0;
   return roboat_mhe_shift(o->dims, o->X, o->U, o->P, o->P0, o->G, o->gx, o->dw, 0, o->act, c0,
                           o->zero_u, o->xlast, o->work);
 }

@@ -1,9 +1,10 @@
-"""The native LB-NMPC sample (roboat.control.native_step) equals the Python implementation.
+"""The native LB-NMPC sample (roboat.control.native_sample) equals the Python implementation.
 
 Each case runs the same closed loop twice, with ``native_sample`` on and off, and
 compares every command, estimate and counter. The cases make the native sample hand
 back to Python at each of its exits (first sample, rejected and missing measurements,
-a force not applied as sent, saturated allocation, a reconfiguration).
+a force not applied as sent, saturated allocation, a reconfiguration). Both run the same
+rules (roboat.control.rules) and agree to ~1e-13 here; the tolerances are 1e-11.
 """
 
 import numpy as np
@@ -14,6 +15,8 @@ from roboat.control.lbnmpc import LBNMPC
 from roboat.sim import Plant, Sensors, run_closed_loop
 from roboat.sim.events import (Latch, NanMeasurement, Outlier, SensorDropout,
                                ThrusterFailure, Unlatch)
+
+pytestmark = pytest.mark.requires_cc
 
 CASES = {
     "nominal_L3": dict(shape="L3", T=24.0),
@@ -37,7 +40,7 @@ def _run(case: dict, native: bool):
     plant = Plant(pf, x0=x0, **case.get("plant", {}))
     opts = {k: case[k] for k in ("learn", "estimate_current", "tau_max") if k in case}
     ctrl = LBNMPC(pf, ref, native_sample=native, **opts)
-    assert (ctrl._fast is not None) == native
+    assert ctrl.native == native
     res = run_closed_loop(plant, Sensors(seed=5), ctrl, ref, case["T"], events=case.get("events", ()))
     return res, ctrl
 
@@ -46,9 +49,9 @@ def _run(case: dict, native: bool):
 def test_native_sample_equals_python(name):
     (a, ca), (b, cb) = _run(CASES[name], True), _run(CASES[name], False)
     assert a.meta.get("completed", True) and b.meta.get("completed", True)
-    np.testing.assert_allclose(a.forces, b.forces, rtol=0, atol=1e-8)
-    np.testing.assert_allclose(a.x_hat, b.x_hat, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(a.alpha, b.alpha, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.forces, b.forces, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(a.x_hat, b.x_hat, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(a.alpha, b.alpha, rtol=0, atol=1e-11)
     for key in ("solver_failures", "dropped_measurements", "rejected_measurements"):
         assert getattr(ca, key) == getattr(cb, key), key
     assert ca.detected_failures == cb.detected_failures
@@ -60,20 +63,10 @@ def test_native_sample_does_the_common_case():
     ref = Racetrack()
     pf = Platform.from_shape("L3")
     ctrl = LBNMPC(pf, ref)
-    calls = {"done": 0, "other": 0}
-
-    def counting(fn):
-        def wrapped(y):
-            rc = fn(y)
-            calls["done" if rc == 0 else "other"] += 1
-            return rc
-        return wrapped
-
-    ctrl._fast.feedback = counting(ctrl._fast.feedback)
-    ctrl._fast.step = counting(ctrl._fast.step)
     plant = Plant(pf, x0=np.array([*ref.start_pose, 0.0, 0.0, 0.0]))
     run_closed_loop(plant, Sensors(seed=1), ctrl, ref, 20.0)
-    assert calls["done"] >= 95 and calls["other"] <= 3, calls
+    counts = ctrl.sample_counts
+    assert counts["native"] >= 99 and counts["python"] <= 2, counts
 
 
 @pytest.mark.parametrize("where", ["estimate", "command"])
@@ -102,7 +95,7 @@ def test_native_sample_hands_non_finite_values_to_python(where):
             forces.append(cmd.forces)
             tau_prev = pf.B @ plant.advance(cmd.forces, 0.2)
         out.append((np.array(forces), ctrl.solver_failures))
-    np.testing.assert_allclose(out[0][0], out[1][0], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(out[0][0], out[1][0], rtol=0, atol=1e-11)
     assert out[0][1] == out[1][1] >= 1
 
 
@@ -134,7 +127,7 @@ def test_changed_gates_reach_the_native_sample():
         f = _loop(ctrl, pf, ref, 60, tighten)
         res.append((f, ctrl.rejected_measurements))
     assert res[0][1] == res[1][1] > 0
-    np.testing.assert_allclose(res[0][0], res[1][0], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(res[0][0], res[1][0], rtol=0, atol=1e-11)
 
 
 def test_new_reference_takes_effect_at_once():
@@ -146,28 +139,56 @@ def test_new_reference_takes_effect_at_once():
         _loop(ctrl, pf, ref, 10)
         ctrl.reference = other
         _loop(ctrl, pf, ref, 1)  # sample 0 of a second loop: t = 0 jumps back, then prepares
-        t_end = ctrl._t_planned + ctrl.mpc.N * ctrl.dt
+        t_end = ctrl.planned_time + ctrl.mpc.N * ctrl.dt
         np.testing.assert_allclose(ctrl.mpc.solver.p[-1, :2], other.state(t_end)[:2], atol=1e-9)
         _loop(ctrl, pf, ref, 3)
-        t_end = ctrl._t_planned + ctrl.mpc.N * ctrl.dt
+        t_end = ctrl.planned_time + ctrl.mpc.N * ctrl.dt
         np.testing.assert_allclose(ctrl.mpc.solver.p[-1, :2], other.state(t_end)[:2], atol=1e-9)
 
 
-def test_too_many_thrusters_for_the_native_sample_fall_back_to_python(monkeypatch):
-    import roboat.control.native_step as ns
+def test_a_very_large_platform_stays_native_and_equal():
+    """520 thrusters (beyond any fixed native buffer): native, and equal to Python."""
+    ref = Racetrack()
+    pf = Platform.from_cells([(i, j) for i in range(13) for j in range(10)])
+    out = []
+    for native in (True, False):
+        ctrl = LBNMPC(pf, ref, native_sample=native)
+        out.append((_loop(ctrl, pf, ref, 12, lambda k, c: c.fail_thruster(2) if k == 6 else None),
+                    ctrl.sample_counts["native"]))
+    assert out[0][1] >= 10 and out[1][1] == 0
+    np.testing.assert_allclose(out[0][0], out[1][0], rtol=0, atol=1e-11)
 
+
+@pytest.mark.parametrize("jitter", [1e-3, 10e-3])
+def test_a_jittered_clock_keeps_the_fast_path(jitter):
+    """Stamps off the grid by +-1 ms and +-10 ms: every nominal sample is the planned one
+    (native), and the commands equal those of exact stamps within what the offset changes."""
     ref, pf = Racetrack(), Platform.from_shape("L3")
+    rng = np.random.default_rng(0)
+    runs = []
+    for j in (0.0, jitter):
+        ctrl = LBNMPC(pf, ref)
+        plant = Plant(pf, x0=np.array([*ref.start_pose, 0.0, 0.0, 0.0]))
+        sens = Sensors(seed=4)
+        tau_prev = np.zeros(3)
+        f = []
+        for k in range(100):
+            t = k * 0.2 + (rng.uniform(-j, j) if j and k else 0.0)  # the plan starts at 0
+            cmd = ctrl.step(t, np.concatenate([sens.measure(plant.x), tau_prev]))
+            f.append(cmd.forces)
+            tau_prev = pf.B @ plant.advance(cmd.forces, 0.2)
+        runs.append((np.array(f), ctrl.sample_counts))
+    (fa, ca), (fb, cb) = runs
+    assert ca["native"] == cb["native"] == 99, (ca, cb)  # all but the first sample
+    np.testing.assert_allclose(fa, fb, rtol=0, atol=1e-11)  # the plan's clock, not the stamp
 
-    def fail(k, ctrl):
-        if k == 15:
-            monkeypatch.setattr(ns, "_MAXM", 4)  # the platform now exceeds the native limit
-            ctrl.fail_thruster(2)
 
-    a = LBNMPC(pf, ref)
-    fa = _loop(a, pf, ref, 40, fail)
-    monkeypatch.setattr(ns, "_MAXM", 512)
-    assert a._fast is None
-    b = LBNMPC(pf, ref, native_sample=False)
-    fb = _loop(b, pf, ref, 40, lambda k, c: c.fail_thruster(2) if k == 15 else None)
-    np.testing.assert_allclose(fa, fb, rtol=0, atol=1e-8)
-    assert a.solver_failures == b.solver_failures
+def test_stamps_off_the_plan_re_plan_and_say_so_once():
+    ref, pf = Racetrack(), Platform.from_shape("single")
+    ctrl = LBNMPC(pf, ref)
+    y = np.array([*ref.start_pose, 0.0])
+    with pytest.warns(RuntimeWarning, match="re-plans"):
+        for k in range(6):
+            cmd = ctrl.step(k * 0.5, y)  # dt = 0.2 s, but samples every 0.5 s
+            assert np.all(np.isfinite(cmd.forces))
+    assert ctrl.sample_counts["native"] == 0

@@ -1,0 +1,376 @@
+"""The rules of one LB-NMPC sample, each written once.
+
+Every decision and every piece of arithmetic that a control sample applies between the
+solver calls is a function here: the input-stream check, gating and heading unwrap of
+the measurement, the estimator's stage data, the velocity clip, the pseudo-inverse
+allocation, and the NMPC's new horizon end. Each is plain arithmetic on a sequence of
+numbers with an ``ops`` namespace for the few non-arithmetic operations, and is executed
+two ways from this one source:
+
+* in Python, with :data:`FLOAT` (Python floats) or :data:`ARRAY` (numpy, vectorised over
+  thrusters), by :class:`~roboat.control.lbnmpc.LBNMPC`, :class:`~roboat.control.mhe.NMHE`,
+  :class:`~roboat.control.nmpc.NMPC` and :class:`~roboat.control.allocation.Allocator`
+  (every case, on every machine, with or without a C compiler);
+* natively, as the C that CasADi generates from the same function traced with :data:`SYM`
+  (:func:`symbolic_rules`), called by the native sample (:mod:`roboat.control.native_sample`)
+  for the common case.
+
+The two agree to rounding (tests). The layouts of the estimator's and the controller's
+stage parameters (:data:`MHE_STAGE`, :data:`MPC_STAGE`) are defined here too: the OCPs are
+built from them and the rules fill them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from types import SimpleNamespace
+from typing import Any, NamedTuple
+
+import numpy as np
+
+__all__ = ["FLOAT", "ARRAY", "SYM", "GateSettings", "GATE_COUNTERS", "MHE_STAGE", "MPC_STAGE",
+           "measurement", "applied_as_sent", "gate", "mhe_measured_stage", "mhe_sent_stage",
+           "mhe_new_stage", "clip", "clip_velocity", "allocate_pinv", "reproduces",
+           "mpc_new_terminal", "symbolic_rules", "VELOCITY_BOUND", "MEASUREMENT_RANGE",
+           "APPLIED_TOLERANCE"]
+
+_TWO_PI = 2.0 * math.pi
+_HUGE = 1e150  # a difference beyond this is not a number we can square
+
+
+# --------------------------------------------------------------------------- executions
+class _FloatOps:
+    """Python floats (the scalar rules on the Python path)."""
+
+    @staticmethod
+    def if_else(c: Any, a: Any, b: Any) -> Any:
+        return a if c else b
+
+    @staticmethod
+    def fabs(a: float) -> float:
+        return abs(a)
+
+    @staticmethod
+    def hypot(a: float, b: float) -> float:
+        return math.hypot(a, b)
+
+    @staticmethod
+    def fmod(a: float, b: float) -> float:
+        return math.fmod(a, b) if math.isfinite(a) else math.nan
+
+    @staticmethod
+    def floor(a: float) -> float:
+        return a // 1.0 if math.isfinite(a) else math.nan
+
+    @staticmethod
+    def and_(*args: Any) -> bool:
+        return all(args)
+
+    @staticmethod
+    def or_(*args: Any) -> bool:
+        return any(args)
+
+    @staticmethod
+    def not_(a: Any) -> bool:
+        return not a
+
+
+class _ArrayOps(_FloatOps):
+    """numpy arrays, element-wise (the per-thruster rules over all thrusters at once)."""
+
+    if_else = staticmethod(np.where)
+    fabs = staticmethod(np.abs)
+    hypot = staticmethod(np.hypot)
+    floor = staticmethod(np.floor)
+
+    @staticmethod
+    def fmod(a: Any, b: Any) -> Any:
+        with np.errstate(invalid="ignore"):
+            return np.fmod(a, b)
+
+    @staticmethod
+    def and_(*args: Any) -> Any:
+        out = args[0]
+        for a in args[1:]:
+            out = np.logical_and(out, a)
+        return out
+
+    @staticmethod
+    def or_(*args: Any) -> Any:
+        out = args[0]
+        for a in args[1:]:
+            out = np.logical_or(out, a)
+        return out
+
+    not_ = staticmethod(np.logical_not)
+
+
+class _SymOps:
+    """CasADi SX (tracing a rule into a function that code generation compiles)."""
+
+    def __getattr__(self, name: str) -> Any:
+        import casadi as ca
+
+        table = {"if_else": ca.if_else, "fabs": ca.fabs, "hypot": ca.hypot, "fmod": ca.fmod,
+                 "floor": ca.floor, "not_": ca.logic_not,
+                 "and_": lambda *a: _fold(ca.logic_and, a), "or_": lambda *a: _fold(ca.logic_or, a)}
+        if name not in table:
+            raise AttributeError(name)
+        return table[name]
+
+
+def _fold(fn: Any, args: Sequence[Any]) -> Any:
+    out = args[0]
+    for a in args[1:]:
+        out = fn(out, a)
+    return out
+
+
+FLOAT = _FloatOps()
+"""Rules on Python floats."""
+ARRAY = _ArrayOps()
+"""Rules on numpy arrays, element-wise."""
+SYM = _SymOps()
+"""Rules traced on CasADi SX symbols."""
+
+
+# --------------------------------------------------------------------------- settings
+VELOCITY_BOUND = 3.0
+"""m/s and rad/s: an estimated velocity beyond this is implausible for a surface platform of
+this kind (it bounds the estimator's states and never reaches the NMPC)."""
+MEASUREMENT_RANGE = (1e5, 1e5, 1e4, 10.0)
+"""|E|, |N| (m), |psi| (rad), |r| (rad/s) beyond which a measurement is not a measurement."""
+APPLIED_TOLERANCE = 1e-12
+"""Relative squared tolerance of the input-stream check (the force applied is the one sent)."""
+
+
+class GateSettings(NamedTuple):
+    """What the estimator accepts as a measurement (one settings vector for both executions).
+
+    Attributes
+    ----------
+    position_gate, heading_gate, yaw_rate_gate : float
+        Innovation gates (m, rad, rad/s) against the prediction.
+    resync_after : float
+        Consecutive rejections after which measurements are trusted again.
+    Ts : float
+        Sample time (s).
+    drift_speed : float
+        How fast (m/s) the position gate widens while no position arrives.
+    range_E, range_N, range_psi, range_r : float
+        :data:`MEASUREMENT_RANGE`.
+    velocity_bound : float
+        :data:`VELOCITY_BOUND`.
+    """
+
+    position_gate: Any = 0.5
+    heading_gate: Any = 0.7
+    yaw_rate_gate: Any = 0.5
+    resync_after: Any = 5.0
+    Ts: Any = 0.2
+    drift_speed: Any = 0.5
+    range_E: Any = MEASUREMENT_RANGE[0]
+    range_N: Any = MEASUREMENT_RANGE[1]
+    range_psi: Any = MEASUREMENT_RANGE[2]
+    range_r: Any = MEASUREMENT_RANGE[3]
+    velocity_bound: Any = VELOCITY_BOUND
+
+
+GATE_COUNTERS = ("n_samples", "rejected_run", "missing_run", "dropped", "rejected", "tau_corrections")
+"""The estimator's counters, in the order of its counter array."""
+
+
+MHE_STAGE = SimpleNamespace(n=11, y=slice(0, 4), w=slice(4, 8), tau=slice(8, 11))
+"""NMHE stage data: the measurement (E, N, psi, r), its weights, the tau applied over the
+interval that starts at this sample."""
+MPC_STAGE = SimpleNamespace(n=16, xref=slice(0, 6), q=slice(6, 12), r=slice(12, 15), mode=15)
+"""NMPC stage data: the reference state, sqrt(Q), sqrt(R_base), the tau_ref switch."""
+
+
+# --------------------------------------------------------------------------- the rules
+def measurement(z: Sequence[Any]) -> list[Any]:
+    """``h(x)``: what the sensors measure of a state ``[E, N, psi, u, v, r, ...]``."""
+    return [z[0], z[1], z[2], z[5]]
+
+
+def applied_as_sent(sent: Sequence[Any], echo: Sequence[Any], ops: Any = FLOAT) -> tuple[Any, Any]:
+    """The input-stream check: was the generalised force applied over the last interval
+    (``echo``, eq. 10c) the one the last command achieved (``sent``)?
+
+    Returns ``(as_sent, echo_usable)``; the second is False for a non-finite or absurd echo
+    (then nothing can be learned from it)."""
+    g2, n2 = 0.0, 1.0
+    for i in range(3):
+        d = sent[i] - echo[i]
+        g2 = g2 + ops.if_else(ops.fabs(d) < _HUGE, d * d, math.inf)
+        n2 = n2 + sent[i] * sent[i]
+    return g2 <= APPLIED_TOLERANCE * n2, g2 < math.inf
+
+
+def gate(y: Sequence[Any], pred: Sequence[Any], n_samples: Any, rejected_run: Any,
+         missing_run: Any, s: GateSettings, ops: Any = FLOAT) -> tuple[list[Any], list[Any], Any, Any, Any]:
+    """Which channels of the newest measurement ``y = [E, N, psi (wrapped), r]`` the
+    estimator uses, against its prediction ``pred`` of the same quantities.
+
+    A channel is used if it is a finite number within :data:`MEASUREMENT_RANGE` and, once
+    the estimator has data (and fewer than ``resync_after`` samples in a row were
+    rejected), within its gate of the prediction: the position within ``position_gate``
+    metres (widened by ``drift_speed * Ts`` per sample without a position), the heading
+    within ``heading_gate`` and the yaw rate within ``yaw_rate_gate``. The heading is
+    unwrapped onto the prediction's branch.
+
+    Returns ``(vals, ok, bad, rejected_run, missing_run)``: the values (heading unwrapped),
+    one use flag per channel, whether a gate rejected something, and the counters after
+    this sample.
+    """
+    rng = (s.range_E, s.range_N, s.range_psi, s.range_r)
+    ok = [ops.fabs(y[i]) <= rng[i] for i in range(4)]
+    x = y[2] - pred[2] + math.pi
+    m = ops.fmod(x, _TWO_PI)
+    d = ops.if_else(m < 0, m + _TWO_PI, m) - math.pi  # Python's (x % 2 pi) - pi
+    vals = [y[0], y[1], ops.if_else(ok[2], pred[2] + d, y[2]), y[3]]
+    active = ops.and_(n_samples > 0, rejected_run < s.resync_after)
+    gate_pos = s.position_gate + s.drift_speed * s.Ts * missing_run
+    pos_bad = ops.and_(active, ok[0], ok[1], ops.hypot(vals[0] - pred[0], vals[1] - pred[1]) > gate_pos)
+    head_bad = ops.and_(active, ok[2], ops.fabs(vals[2] - pred[2]) > s.heading_gate)
+    rate_bad = ops.and_(active, ok[3], ops.fabs(vals[3] - pred[3]) > s.yaw_rate_gate)
+    ok = [ops.and_(ok[0], ops.not_(pos_bad)), ops.and_(ok[1], ops.not_(pos_bad)),
+          ops.and_(ok[2], ops.not_(head_bad)), ops.and_(ok[3], ops.not_(rate_bad))]
+    bad = ops.or_(pos_bad, head_bad, rate_bad)
+    rejected = ops.if_else(ops.and_(active, bad), rejected_run + 1, 0)
+    missing = ops.if_else(ops.and_(ok[0], ok[1]), 0, missing_run + 1)
+    return vals, ok, bad, rejected, missing
+
+
+def mhe_measured_stage(p: Sequence[Any], vals: Sequence[Any], ok: Sequence[Any],
+                       pred: Sequence[Any], w_meas: Sequence[Any], ops: Any = FLOAT) -> list[Any]:
+    """The newest NMHE stage with the measurement in it: a used channel with its value and
+    weight, an unused one at the prediction with weight 0."""
+    out = list(p)
+    y, w = MHE_STAGE.y.start, MHE_STAGE.w.start
+    for i in range(4):
+        out[y + i] = ops.if_else(ok[i], vals[i], pred[i])
+        out[w + i] = ops.if_else(ok[i], w_meas[i], 0.0)
+    return out
+
+
+def mhe_sent_stage(p: Sequence[Any], tau_sent: Sequence[Any]) -> list[Any]:
+    """The newest NMHE stage once a command was sent: the interval that starts now is
+    driven by the force it achieved."""
+    out = list(p)
+    for i in range(3):
+        out[MHE_STAGE.tau.start + i] = tau_sent[i]
+    return out
+
+
+def mhe_new_stage(z: Sequence[Any], w_meas: Sequence[Any]) -> list[Any]:
+    """The NMHE stage of a sample not yet measured (after the shift): the prediction
+    ``h(z)`` as a placeholder measurement with full weights, so that the QP can be prepared
+    before the data arrive and the measurement enters it exactly at feedback; no force yet."""
+    out: list[Any] = [0.0] * MHE_STAGE.n
+    h = measurement(z)
+    for i in range(4):
+        out[MHE_STAGE.y.start + i] = h[i]
+        out[MHE_STAGE.w.start + i] = w_meas[i]
+    return out
+
+
+def clip(v: Sequence[Any], lo: Sequence[Any], hi: Sequence[Any], ops: Any = FLOAT) -> list[Any]:
+    """``v`` within ``[lo, hi]`` element by element (a NaN stays NaN)."""
+    return [ops.if_else(v[i] > hi[i], hi[i], ops.if_else(v[i] < lo[i], lo[i], v[i])) for i in range(len(v))]
+
+
+def clip_velocity(z: Sequence[Any], bound: Any, ops: Any = FLOAT) -> list[Any]:
+    """An estimate whose velocities (u, v, r) beyond ``bound`` are clipped to it: an
+    implausible velocity estimate never reaches the NMPC."""
+    return list(z[:3]) + clip(list(z[3:6]), [-bound] * 3, [bound] * 3, ops) + list(z[6:])
+
+
+def allocate_pinv(row: Sequence[Any], tau: Sequence[Any], lo: Any, hi: Any, f_min: Any, f_max: Any,
+                  ops: Any = FLOAT) -> tuple[Any, Any]:
+    """The minimum-energy force of one thruster, ``f = B_pinv[j] @ tau`` (eq. 16), clipped to
+    its limits; ``ok`` if it was within the limits with tolerance (``lo``, ``hi``). With
+    :data:`ARRAY` the arguments are columns over all thrusters (``row`` is ``B_pinv.T``)."""
+    v = row[0] * tau[0] + row[1] * tau[1] + row[2] * tau[2]
+    ok = ops.and_(v >= lo, v <= hi)
+    f = ops.if_else(v < f_min, f_min, ops.if_else(v > f_max, f_max, v))
+    return f, ok
+
+
+def reproduces(achieved: Sequence[Any], tau: Sequence[Any], w: Sequence[Any], tol: Any,
+               ops: Any = FLOAT) -> Any:
+    """Whether ``achieved`` reproduces ``tau`` in the weighted norm
+    ``||diag(w) (achieved - tau)|| <= tol * max(1, ||diag(w) tau||)``."""
+    e2, w2 = 0.0, 0.0
+    for i in range(3):
+        ei, wi = w[i] * (achieved[i] - tau[i]), w[i] * tau[i]
+        e2 = e2 + ei * ei
+        w2 = w2 + wi * wi
+    return e2 <= tol * tol * ops.if_else(w2 > 1.0, w2, 1.0)
+
+
+def mpc_new_terminal(p_prev: Sequence[Any], p_last: Sequence[Any], xref_last: Sequence[Any],
+                     q_run: Sequence[Any], ops: Any = FLOAT) -> tuple[list[Any], list[Any]]:
+    """The NMPC's horizon moved on by one sample: the old terminal stage becomes a running
+    stage (weights ``q_run``) and the new terminal stage gets the reference ``xref_last``,
+    its heading shifted by whole turns onto the previous stage's branch."""
+    prev, last = list(p_prev), list(p_last)
+    q, xr = MPC_STAGE.q.start, MPC_STAGE.xref.start
+    for i in range(6):
+        prev[q + i] = q_run[i]
+        last[xr + i] = xref_last[i]
+    turns = ops.floor((prev[xr + 2] - xref_last[2]) / _TWO_PI + 0.5)
+    last[xr + 2] = xref_last[2] + _TWO_PI * turns
+    return prev, last
+
+
+# --------------------------------------------------------------------------- native form
+def symbolic_rules(nz: int) -> list[Any]:
+    """The rules as CasADi functions (dense inputs and outputs) for an estimator state of
+    ``nz`` entries: what the native sample is generated from. Names ``rb_r_<rule>``."""
+    import casadi as ca
+
+    def sym(name: str, n: int) -> Any:
+        return ca.SX.sym(name, n)
+
+    def vec(values: Sequence[Any]) -> Any:
+        return ca.densify(ca.vertcat(*[ca.SX(v) if isinstance(v, (int, float)) else v for v in values]))
+
+    def el(v: Any) -> list[Any]:
+        return [v[i] for i in range(v.shape[0])]
+
+    f: list[Any] = []
+    sent, echo = sym("sent", 3), sym("echo", 3)
+    a, u = applied_as_sent(el(sent), el(echo), SYM)
+    f.append(ca.Function("rb_r_applied", [sent, echo], [vec([a, u])]))
+
+    y, z, ctr, st = sym("y", 4), sym("z", nz), sym("ctr", 3), sym("settings", len(GateSettings._fields))
+    vals, ok, bad, rej, miss = gate(el(y), measurement(el(z)), ctr[0], ctr[1], ctr[2],
+                                    GateSettings(*el(st)), SYM)
+    f.append(ca.Function("rb_r_gate", [y, z, ctr, st], [vec(vals), vec(ok), vec([bad, rej, miss])]))
+
+    p, w = sym("p", MHE_STAGE.n), sym("w", 4)
+    vals_s, ok_s = sym("vals", 4), sym("ok", 4)
+    f.append(ca.Function("rb_r_mhe_measured", [p, vals_s, ok_s, z, w],
+                         [vec(mhe_measured_stage(el(p), el(vals_s), el(ok_s), measurement(el(z)), el(w), SYM))]))
+    tau = sym("tau", 3)
+    f.append(ca.Function("rb_r_mhe_sent", [p, tau], [vec(mhe_sent_stage(el(p), el(tau)))]))
+    f.append(ca.Function("rb_r_mhe_new", [z, w], [vec(mhe_new_stage(el(z), el(w)))]))
+
+    f.append(ca.Function("rb_r_clip_velocity", [z, st],
+                         [vec(clip_velocity(el(z), GateSettings(*el(st)).velocity_bound, SYM))]))
+    lo, hi = sym("lo", 3), sym("hi", 3)
+    f.append(ca.Function("rb_r_clip3", [tau, lo, hi], [vec(clip(el(tau), el(lo), el(hi), SYM))]))
+
+    row, lim = sym("row", 3), sym("lim", 4)
+    fj, okj = allocate_pinv(el(row), el(tau), lim[0], lim[1], lim[2], lim[3], SYM)
+    f.append(ca.Function("rb_r_alloc", [row, tau, lim], [vec([fj, okj])]))
+    ach, wt, tol = sym("achieved", 3), sym("w_tau", 3), sym("tol", 1)
+    f.append(ca.Function("rb_r_reproduces", [ach, tau, wt, tol],
+                         [vec([reproduces(el(ach), el(tau), el(wt), tol[0], SYM)])]))
+
+    pp, pl, xr, q = sym("p_prev", MPC_STAGE.n), sym("p_last", MPC_STAGE.n), sym("xref", 6), sym("q", 6)
+    prev, last = mpc_new_terminal(el(pp), el(pl), el(xr), el(q), SYM)
+    f.append(ca.Function("rb_r_mpc_terminal", [pp, pl, xr, q], [vec(prev), vec(last)]))
+    return f
