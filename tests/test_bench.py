@@ -52,16 +52,25 @@ def test_acados_available_says_why_not():
 
 
 def test_dompc_peer_solves_the_same_ocp():
-    """do-mpc (when installed) on a few samples: its first input is close to the RTI's."""
+    """do-mpc (``pip install ".[peers]"``) on the NMPC OCP from two states: its first input
+    equals roboat's RTI iterated to convergence on the same problem."""
     import numpy as np
     import pytest
 
     pytest.importorskip("do_mpc")
     from roboat.bench.peers.dompc_peer import run_dompc
+    from roboat.control.nmpc import NMPC
     from roboat.model.reference import Racetrack
 
     ref = Racetrack()
-    xs = np.array([[*ref.start_pose, 0.2, 0.0, 0.0]] * 3)
-    r = run_dompc(xs, np.array([0.0, 0.2, 0.4]), np.ones(3), ref, np.full(3, 40.0))
-    assert len(r["make_step_ms"]) == 3 and np.all(np.isfinite(r["first_tau"]))
-    assert np.all(np.abs(r["first_tau"]) <= 40.0 + 1e-6)
+    xs = np.array([[*ref.start_pose, 0.2, 0.0, 0.0], [*ref.state(31.0)[:3] + 0.1, 0.18, 0.01, -0.1]])
+    times, alphas = np.array([0.0, 31.0]), np.array([1.0, 1.7])
+    r = run_dompc(xs[:1], times[:1], alphas[:1], ref, np.full(3, 40.0))
+    r2 = run_dompc(xs[1:], times[1:], alphas[1:], ref, np.full(3, 40.0))
+    for k, first in enumerate((r["first_tau"][0], r2["first_tau"][0])):
+        mpc = NMPC(weights="tuned", tau_max=40.0)
+        mpc.initialize(xs[k], np.array([alphas[k]]), ref.sample(times[k], mpc.N, mpc.Ts))
+        mpc.solver.u_prev = np.zeros(3)  # do-mpc's first step: the previous input is 0
+        res = mpc.solver.solve(x0=np.concatenate([xs[k], [alphas[k]]]), max_iter=200, tol=1e-10)
+        assert res.converged
+        np.testing.assert_allclose(first, mpc.solver.u[0], atol=2e-3)

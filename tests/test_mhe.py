@@ -76,10 +76,13 @@ def test_missing_measurements_are_predicted_through():
 
 def test_window_grows_from_the_first_sample():
     mhe = NMHE(N=15)
-    x_first = None
     truth, est, _ = _simulate(mhe, 1.0, 5)
-    # with only 5 samples the estimate already follows the data (no 15-sample wait)
+    # with only 5 samples the estimate already follows the data (no 15-sample wait) ...
     np.testing.assert_allclose(est[-1, :3], truth[-1, :3], atol=1e-3)
+    # ... through the model: the unmeasured surge and sway speeds are estimated too (an
+    # estimator that copied the measurement would leave them at 0)
+    assert abs(truth[-1, 3]) > 0.1
+    np.testing.assert_allclose(est[-1, 3:5], truth[-1, 3:5], atol=0.02 * abs(truth[-1, 3]))
 
 
 def test_frozen_parameters_stay_fixed():

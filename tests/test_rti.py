@@ -116,3 +116,25 @@ def test_feedback_on_new_initial_state_is_first_order_exact():
     s.solve(x0=z0 + dz, tol=1e-12)
     # RTI error is second order in the perturbation, the change itself first order
     assert np.abs(u_rti - s.u).max() < 0.05 * np.abs(s.u - u_star).max()
+
+
+@pytest.mark.parametrize("kw", [dict(weights="tuned"), dict(weights="paper"),
+                                dict(weights="tuned", area=(-1.0, 7.0, -3.5, 0.6), speed_limits=(0.5, 0.3, 0.5))])
+def test_converged_cost_has_every_term_of_ipopts_objective(kw):
+    """cost() at the converged iterate equals IPOPT's objective: stages, terminal, the
+    input-rate term of the tuned weights and the soft-bound penalty."""
+    mpc, z0 = _nmpc_instance(11, **kw)
+    s = mpc.solver
+    s.u_prev = np.array([3.0, -1.0, 0.5])  # the rate term of the first input counts too
+    X_ip, U_ip, stats = IpoptOcp(s).solve(x0=z0)
+    assert stats["success"]
+    res = s.solve(x0=z0, max_iter=300, tol=1e-12)
+    assert res.converged and res.iterations >= 2
+    assert s.cost() == pytest.approx(stats["f"], rel=1e-7)
+
+
+def test_solve_reports_when_it_did_not_converge():
+    mpc, z0 = _nmpc_instance(3)
+    with pytest.warns(RuntimeWarning, match="did not converge in 2 iterations"):
+        res = mpc.solver.solve(x0=z0, max_iter=2, tol=1e-14)
+    assert not res.converged and res.iterations == 2 and res.step > 1e-14

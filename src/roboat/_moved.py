@@ -21,7 +21,7 @@ MOVED: dict[str, str] = {
         "rti": "ocp.rti", "rti_functions": "ocp.rti_functions", "codegen": "ocp.build",
         "nlp": "ocp.nlp",
         "allocation": "control.allocation", "fdi": "control.fdi", "baseline": "control.baseline",
-        "lbnmpc": "control.lbnmpc", "native_step": "control.native_step", "mhe": "control.mhe",
+        "lbnmpc": "control.lbnmpc", "native_step": "control.native_sample", "mhe": "control.mhe",
         "nmpc": "control.nmpc",
         "plots": "viz.plots", "animate": "viz.animate", "mcap_log": "viz.mcap_log",
         "scenario": "study.scenario", "experiments": "study.experiments",

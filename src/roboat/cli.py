@@ -151,6 +151,15 @@ def build_parser() -> argparse.ArgumentParser:
                        help="interpreter of a separate virtual environment with acados' wheel "
                             "(pip install comma-deps-acados numpy): also run acados SQP_RTI on "
                             "the same NMPC OCP in this run")
+
+    cache = sub.add_parser(
+        "cache", help="show or clear the cache of compiled native kernels",
+        description="List the native libraries roboat compiled for this machine's CPU (the "
+                    "RTI kernels and the native sample: size, when built, and whether this "
+                    "CPU may load them), or remove them. They are rebuilt on first use.")
+    cache.add_argument("--clear", action="store_true", help="remove the cached libraries")
+    cache.add_argument("--older-than", type=_positive_float, metavar="DAYS",
+                       help="with --clear: only those built more than DAYS days ago")
     return p
 
 
@@ -375,8 +384,30 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_cache(args: argparse.Namespace) -> int:
+    from .ocp import build
+
+    if args.older_than is not None and not args.clear:
+        raise _UsageError("--older-than needs --clear")
+    d = build.cache_dir()
+    if args.clear:
+        n, freed = build.clear_cache(args.older_than)
+        sys.stdout.write(f"removed {n} files ({freed / 2**20:.1f} MB) from {d}\n")
+        return EXIT_OK
+    entries = build.cache_entries()
+    sys.stdout.write(f"kernel cache: {d} ({len(entries)} libraries, "
+                     f"{sum(e.size for e in entries) / 2**20:.1f} MB)\n")
+    for e in entries:
+        sys.stdout.write(f"  {e.built}  {e.size / 1024:7.0f} kB  {e.tag:<8} "
+                         f"{'usable here' if e.usable_here else ('other CPU' if e.hosts else 'unrecorded')}  "
+                         f"{e.path.name}\n")
+    cc = build.compiler()
+    sys.stdout.write(f"compiler: {cc or 'none found (cached libraries for this CPU are still used)'}\n")
+    return EXIT_OK
+
+
 _COMMANDS = {"run": _cmd_run, "shapes": _cmd_shapes, "paper": _cmd_paper, "bench": _cmd_bench,
-             "animate": _cmd_animate, "campaign": _cmd_campaign}
+             "animate": _cmd_animate, "campaign": _cmd_campaign, "cache": _cmd_cache}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -91,17 +91,11 @@ class _ArrayOps(_FloatOps):
 
     @staticmethod
     def and_(*args: Any) -> Any:
-        out = args[0]
-        for a in args[1:]:
-            out = np.logical_and(out, a)
-        return out
+        return _fold(np.logical_and, args)
 
     @staticmethod
     def or_(*args: Any) -> Any:
-        out = args[0]
-        for a in args[1:]:
-            out = np.logical_or(out, a)
-        return out
+        return _fold(np.logical_or, args)
 
     not_ = staticmethod(np.logical_not)
 
