@@ -137,3 +137,24 @@ def test_non_numeric_measurement_is_a_clear_error():
     ctrl = LBNMPC(Platform.from_shape("single"), Racetrack())
     with pytest.raises(ValueError, match="measurement y must be numbers"):
         ctrl.step(0.0, "abc")
+
+
+def test_timing_keys_are_the_documented_ones_and_measurement_forms_are_checked():
+    import numpy as np
+    import pytest
+
+    from roboat import LBNMPC, Platform, Racetrack
+    from roboat.control.command import TIMING_KEYS
+
+    ref = Racetrack()
+    ctrl = LBNMPC(Platform.from_shape("single"), ref)
+    y7 = np.array([*ref.start_pose, 0.0, 0.0, 0.0, 0.0])
+    for k, y in enumerate((y7, y7[:4], list(y7[:4]))):  # the 7- and the 4-entry forms
+        cmd = ctrl.step(0.2 * k, y)
+        assert set(cmd.timing) == set(TIMING_KEYS)
+        assert all(v >= 0 for v in cmd.timing.values())
+    cmd = ctrl.feedback(0.6, y7)
+    assert set(cmd.timing) == set(TIMING_KEYS)
+    for bad in (y7[:5], np.zeros((2, 4)), ["a", 1, 2, 3]):
+        with pytest.raises(ValueError, match=r"\[E, N, psi, r\]"):
+            ctrl.feedback(0.8, bad)

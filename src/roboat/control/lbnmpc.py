@@ -118,7 +118,8 @@ class LBNMPC:
         thruster limits), so a single hull gets exactly 40 and a 16-hull platform can hold
         its speed; ``roboat paper`` passes 40 as the paper did.
     area, speed_limits : optional
-        Soft state bounds of the NMPC (operating area X, speed set V).
+        Soft state bounds of the NMPC (operating area X, speed set V); their QP is solved
+        by DAQP, so samples with them run in Python (not natively).
     integrator_steps : int
         RK4 steps per sample interval in both models.
     alpha_arrival_var : float or sequence, optional
@@ -127,7 +128,8 @@ class LBNMPC:
         NMHE window length if different from ``horizon``.
     param_filter : float
         Time constant (s) of a first-order filter on the learned parameters before they
-        reach the NMPC (0: none, the paper). The NMHE's own estimate is not changed.
+        reach the NMPC (0: none, the paper). The NMHE's own estimate is not changed. A
+        filter runs every sample's feedback in Python (not natively).
     detect_failures : bool
         Watch the applied force in the input stream for a thruster that gives nothing
         (:mod:`roboat.control.fdi`) and allocate around it once found.

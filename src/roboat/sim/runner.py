@@ -167,6 +167,9 @@ def run_closed_loop(
         val = getattr(controller, key, None)
         if isinstance(val, (int, np.integer)):
             counters[key] = int(val)
+    paths = getattr(controller, "sample_counts", None)  # native vs Python samples (LB-NMPC)
+    if isinstance(paths, dict):
+        counters.update({f"{k}_samples": int(v) for k, v in paths.items()})
     meta["counters"] = counters
     meta["events_applied"] = state["platform_log"]
     return RunResult(
