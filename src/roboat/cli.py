@@ -151,6 +151,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="interpreter of a separate virtual environment with acados' wheel "
                             "(pip install comma-deps-acados numpy): also run acados SQP_RTI on "
                             "the same NMPC OCP in this run")
+    # --- runtime (issue 14): node, sim-node, sitl; the logic lives in roboat.runtime
+    from .runtime.commands import add_runtime_commands
+
+    add_runtime_commands(sub)
     return p
 
 
@@ -375,8 +379,20 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_runtime(args: argparse.Namespace) -> int:  # roboat node | sim-node | sitl
+    from .runtime import commands
+
+    try:
+        fn = {"node": commands.cmd_node, "sim-node": commands.cmd_sim_node,
+              "sitl": commands.cmd_sitl}[args.command]
+        return fn(args)
+    except ImportError as exc:  # the roboat[runtime] extra is missing
+        raise _UsageError(str(exc)) from None
+
+
 _COMMANDS = {"run": _cmd_run, "shapes": _cmd_shapes, "paper": _cmd_paper, "bench": _cmd_bench,
-             "animate": _cmd_animate, "campaign": _cmd_campaign}
+             "animate": _cmd_animate, "campaign": _cmd_campaign,
+             "node": _cmd_runtime, "sim-node": _cmd_runtime, "sitl": _cmd_runtime}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
