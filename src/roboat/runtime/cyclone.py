@@ -18,6 +18,8 @@ import time
 from importlib import resources
 from typing import Any
 
+from cyclonedds.internal import InvalidSample
+
 from .rosmsg import ros_type
 from .transport import Qos, Received
 
@@ -83,7 +85,8 @@ class _Sub:
         if not got:
             return []
         now = time.time()
-        return [Received(m, now) for m in got if hasattr(m, "sample_info")]  # no InvalidSample
+        # a writer that left shows up as an "invalid sample" (no data): not a message
+        return [Received(m, now) for m in got if not isinstance(m, InvalidSample)]
 
 
 class CycloneTransport:

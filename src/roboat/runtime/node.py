@@ -280,7 +280,9 @@ class ControllerNode:
         if stamp < tk - self.tol:
             return  # belongs to a sample already taken
         j = self.k + int(round((stamp - tk) / self.dt))
-        while self.k < j:  # the samples before it were missed (their deadline passed)
+        if self.counters["samples"] == 0 or j - self.k > self.opt.odom_timeout / self.dt:
+            self.k = j  # a (re)start part-way along the path: begin at this sample
+        while self.k < j:  # the samples before it were missed (the clock lags the stamps)
             self._fire(None)
         tj = self.t0 + j * self.dt
         if abs(stamp - tj) <= self.tol + 1e-9:
