@@ -381,10 +381,10 @@ class ControllerNode:
         if reason is not None:
             forces = np.zeros(len(self.names))
             self._interrupt(reason)
-        self._publish(forces)
-        t_pub = time.time()
+        t_pub = self._publish(forces)  # when <ns>/thrust (written first) was on the wire
+        t_done = time.time()
         now = self.now()
-        late = (now if self.opt.use_sim_time else t_pub) - t_tick
+        late = (now if self.opt.use_sim_time else t_done) - t_tick
         overrun = late > self.tol
         self.counters["commands"] += 1
         self.counters["overruns"] += int(overrun)
@@ -399,7 +399,7 @@ class ControllerNode:
         if self._need_init and self._spare is None and self.status != "tracking":
             self._spare = self._build_controller()
         rec = {"k": k, "t_tick": t_tick, "stamp": None if meas is None else meas[0],
-               "t_received": None if meas is None else meas[2], "t_fire": t_fire, "t_pub": t_pub,
+               "t_received": None if meas is None else meas[2], "t_fire": t_fire, "t_pub": t_pub, "t_done": t_done,
                "late": late, "overrun": overrun, "forces": forces.tolist(),
                "status": "ok" if reason is None else reason,
                "y": None if meas is None else meas[1].tolist(),
@@ -421,14 +421,18 @@ class ControllerNode:
             except Exception:  # noqa: BLE001 - a viewer never stops the controller
                 self.live = None
 
-    def _publish(self, forces: np.ndarray) -> None:
+    def _publish(self, forces: np.ndarray) -> float:
+        """The array first, then one Float64 per thruster; returns the wall time at which
+        the array's write returned."""
         vals = forces.tolist()
         arr = self._arr
         arr.data = vals
         self._pub_arr.write(arr)
+        t = time.time()
         F = self._F64
         for w, v in zip(self._pubs_now, vals):
             w(F(data=v))
+        return t
 
     def publish_zero(self) -> None:
         """Zero thrust on every thruster topic (shutdown, e-stop)."""
