@@ -50,6 +50,9 @@ def add_runtime_commands(sub: Any) -> None:
         p.add_argument("--domain", type=_nonneg_domain, default=0, metavar="ID",
                        help="DDS domain = ROS_DOMAIN_ID (default 0)")
         p.add_argument("--quiet", action="store_true", help="no status output")
+        p.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                       help="run under SCHED_FIFO priority N (1..99; needs root or CAP_SYS_NICE), "
+                            "as real-time controllers do: fewer late samples on a busy machine")
 
     node = sub.add_parser(
         "node", help="run the controller as a ROS 2-compatible node (Cyclone DDS)",
@@ -113,6 +116,21 @@ def _load(path: str, seed: int | None = None) -> Any:
     return sc if seed is None else replace(sc, seed=seed)
 
 
+def _realtime(priority: int | None) -> None:
+    """SCHED_FIFO at ``priority`` if asked; a warning (not an error) when not permitted."""
+    import os
+
+    if priority is None:
+        return
+    if not 1 <= priority <= 99:
+        raise ValueError(f"--rt-priority must be in 1..99 (got {priority})")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        sys.stderr.write(f"roboat: warning: --rt-priority {priority} not applied ({exc}); "
+                         "running at normal priority\n")
+
+
 def _on_signals(stop: Any) -> None:
     def handler(signum: int, frame: Any) -> None:
         stop()
@@ -127,6 +145,7 @@ def cmd_node(args: argparse.Namespace) -> int:
     from .node import ControllerNode, NodeOptions
 
     sc = _load(args.scenario)
+    _realtime(args.rt_priority)
     opts = NodeOptions(namespace=args.ns, use_sim_time=args.use_sim_time,
                        require_enable=not args.no_enable, t0=args.t0, odom_timeout=args.odom_timeout)
     recorder = live = None
@@ -168,6 +187,7 @@ def cmd_sim_node(args: argparse.Namespace) -> int:
     from .simnode import SimNode
 
     sc = _load(args.scenario, args.seed)
+    _realtime(args.rt_priority)
     tr = CycloneTransport(args.domain)
     sim = SimNode(sc, tr, namespace=args.ns, rate=args.rate, odom_rate=args.odom_rate,
                   esc_timeout=args.esc_timeout, echo=args.echo, duration=args.duration)
@@ -192,7 +212,8 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     _load(args.scenario)  # bad input fails here, before any process starts
     result, fig = run_sitl(args.scenario, args.out, rate=args.rate, domain=args.domain,
                            namespace=args.ns, seed=args.seed, duration=args.duration,
-                           bag=args.bag, live=args.live, echo=args.echo, odom_rate=args.odom_rate)
+                           bag=args.bag, live=args.live, echo=args.echo, odom_rate=args.odom_rate,
+                           rt_priority=args.rt_priority)
     m = result.metrics()
     if not args.quiet:
         def f(v: Any) -> str:

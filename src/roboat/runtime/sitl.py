@@ -87,9 +87,9 @@ def merge_logs(scenario: Any, node_log: dict[str, Any], sim_log: dict[str, Any],
         if src is not None:
             lat.append(1e3 * (s["t_pub"] - src["wall"]))
         if wall_lo <= s["t_pub"] <= wall_hi:  # the simulator was there to receive it
-            j, found = ri, None
+            j, found = ri, None  # (received after the sample began, in order, same values)
             while j < len(received) and received[j]["wall"] <= s["t_pub"] + 1.0:
-                if not used[j] and received[j]["wall"] >= s["t_pub"] - 1e-3 and \
+                if not used[j] and received[j]["wall"] >= s["t_fire"] and \
                         np.allclose(received[j]["forces"], f, rtol=0, atol=1e-9):
                     found = j
                     break
@@ -153,7 +153,8 @@ def _stop(p: subprocess.Popen, grace: float = 5.0) -> None:
 def run_sitl(scenario_path: str | Path, out: str | Path, *, rate: float = 1.0, domain: int = 0,
              namespace: str = "roboat", seed: int | None = None, duration: float | None = None,
              bag: str | None = None, live: bool = False, echo: bool = False,
-             odom_rate: float | None = None, progress: Any = None) -> tuple[RunResult, dict[str, Any]]:
+             odom_rate: float | None = None, rt_priority: int | None = None,
+             progress: Any = None) -> tuple[RunResult, dict[str, Any]]:
     """Run a scenario as SITL (two processes) and write its run directory ``out``."""
     from dataclasses import replace
 
@@ -170,6 +171,8 @@ def run_sitl(scenario_path: str | Path, out: str | Path, *, rate: float = 1.0, d
     for p in (node_log, sim_log):
         p.unlink(missing_ok=True)
     common = ["--ns", namespace, "--domain", str(domain)]
+    if rt_priority is not None:
+        common += ["--rt-priority", str(rt_priority)]
     node_cmd = _roboat("node", str(scenario_path), *common, "--no-enable", "--log", str(node_log),
                        "--quiet")
     if rate != 1.0:
