@@ -133,7 +133,7 @@ class Boat:
                 extra()
             f = self.wait_command()
         else:  # no odometry: the node's deadline (t + 0.25 dt) gives the command
-            self.clock(t + 0.3 * self.dt)
+            self.clock(t + 0.15 * self.dt)
             f = self.wait_command()
         if f is not None and f.shape == self.f.shape:
             self.f = f

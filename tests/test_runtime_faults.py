@@ -43,6 +43,7 @@ def test_odometry_stops_gives_zero_then_recovers(tmp_path):
         boat.close()
     c = read_log(log)["counters"]
     assert c["stale"] >= 2 and c["missing"] >= 1 and c["reinits"] == 1
+    assert c["overruns"] == 0  # a sample without odometry still publishes on time
 
 
 def test_nan_out_of_range_and_malformed_are_gated(tmp_path):
@@ -55,7 +56,7 @@ def test_nan_out_of_range_and_malformed_are_gated(tmp_path):
                    np.array([0.0, 0.0, 0.0, 100.0]), np.array([np.inf, 0.0, 0.0, 0.0])]
             for y in bad:
                 # only a bad message in this window: the deadline runs it without a measurement
-                f = boat.step(y=y, extra=lambda: boat.clock(boat.t + 0.3 * boat.dt))
+                f = boat.step(y=y, extra=lambda: boat.clock(boat.t + 0.15 * boat.dt))
                 assert safe(f)
             # malformed platform JSON and an echo of the wrong length: rejected, ignored
             boat.pub_platform.write(boat.T("std_msgs/msg/String")(data="{not json"))

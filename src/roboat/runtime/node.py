@@ -23,8 +23,9 @@ clock (wall time, or ``/clock``). Its window is ``|stamp - t_k| <= 0.25 dt``
 (:data:`roboat.control.clock.STAMP_TOLERANCE`). The sample runs at once when a valid
 odometry stamped in ``[t_k, t_k + 0.25 dt]`` arrives (the newest at or past the tick:
 faster odometry is decimated to the first stamp at or past each tick); if none has come
-by the deadline ``t_k + 0.25 dt``, it runs then with the newest valid odometry stamped in
-the window, or with no measurement (the estimator predicts). The controller gets the
+by the deadline ``t_k + 0.125 dt`` (half the tolerance, so that its command is still on
+time), it runs then with the newest valid odometry stamped in the window, or with no
+measurement (the estimator predicts). The controller gets the
 planned time ``t_k`` (the stamp is within the tolerance). An *overrun* is a command
 published later than ``t_k + 0.25 dt``.
 
@@ -100,6 +101,7 @@ class ControllerNode:
         self.reference: Any = self.base_reference
         self.dt = float(scenario.controller.dt)
         self.tol = STAMP_TOLERANCE * self.dt
+        self.wait_for = 0.5 * self.tol  # how long past its tick a sample waits for odometry
         T = transport.message_type
         self.T = T
         ns = options.namespace
@@ -199,7 +201,7 @@ class ControllerNode:
             while not self._stop and (t_end is None or time.monotonic() < t_end):
                 timeout = 0.05
                 if self.t0 is not None and not self.opt.use_sim_time:
-                    dl = self.t0 + self.k * self.dt + self.tol - time.time()
+                    dl = self.t0 + self.k * self.dt + self.wait_for - time.time()
                     timeout = min(timeout, max(dl, 0.0))
                 self.tr.wait(timeout)
                 self.poll()
@@ -295,7 +297,7 @@ class ControllerNode:
         if self.t0 is None:
             return
         now = self.now()
-        while math.isfinite(now) and now > self.t0 + self.k * self.dt + self.tol:
+        while math.isfinite(now) and now >= self.t0 + self.k * self.dt + self.wait_for:
             self._fire(self._cand)
 
     def _on_platform(self, text: str) -> None:
