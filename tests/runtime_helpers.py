@@ -119,6 +119,15 @@ class Boat:
                 return f
         return None
 
+    def wait_node(self, timeout: float = 10.0) -> None:
+        """Until the node's diagnostics arrive (it and this boat have discovered each other)."""
+        self.diag = {}
+        t_end = time.monotonic() + timeout
+        while not self.diag and time.monotonic() < t_end:
+            self.tr.wait(0.05)
+            self._diag()
+        assert self.diag, "the node's diagnostics never arrived"
+
     def _diag(self) -> None:
         for rec in self.sub_diag.take():
             self.diag = {kv.key: kv.value for kv in rec.msg.status[0].values}

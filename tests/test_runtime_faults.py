@@ -133,6 +133,7 @@ def test_controller_killed_and_restarted(tmp_path):
     boat = Boat(L3, 155)
     try:
         with node_process(L3, 155, *SIM) as p:
+            boat.wait_node()
             _run(boat, 25)
             t0 = float(boat.diag.get("reference_t0") or boat.start)
             p.send_signal(signal.SIGKILL)
@@ -141,9 +142,11 @@ def test_controller_killed_and_restarted(tmp_path):
             boat.f = np.zeros_like(boat.f)
             boat.step(odom=False)
         with node_process(L3, 155, *SIM, "--t0", repr(t0)):
+            boat.wait_node()
             cmds = _run(boat, 40)
         assert all(safe(f) for f in cmds) and np.abs(cmds[-1]).max() > 0.1
-        assert boat.errors[-1] < 0.3 and boat.errors[-1] < max(boat.errors[25:35])
+        assert boat.errors[-1] < 0.3 and boat.errors[-1] < max(boat.errors[25:35]), (
+            [round(e, 2) for e in boat.errors], [None if f is None else round(float(np.abs(f).max()), 1) for f in cmds])
         assert t0 == pytest.approx(boat.start)
     finally:
         boat.close()

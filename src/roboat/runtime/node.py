@@ -25,8 +25,8 @@ odometry stamped in ``[t_k, t_k + 0.25 dt]`` arrives (the newest at or past the 
 faster odometry is decimated to the first stamp at or past each tick); if none has come
 by the deadline ``t_k + 0.125 dt`` (half the tolerance, so that its command is still on
 time), it runs then with the newest valid odometry stamped in the window, or with no
-measurement (the estimator predicts). The controller gets the
-planned time ``t_k`` (the stamp is within the tolerance). An *overrun* is a command
+measurement (the estimator predicts). The controller gets the odometry's stamp (on the
+path's time axis, ``stamp - t0``), or ``t_k`` without one. An *overrun* is a command
 published later than ``t_k + 0.25 dt``.
 
 Safe state: no valid odometry stamped within ``--odom-timeout`` (0.5 s), disabled, or a
@@ -141,7 +141,7 @@ class ControllerNode:
         self.counters = {"samples": 0, "commands": 0, "overruns": 0, "rejected": 0,
                          "duplicates": 0, "out_of_order": 0, "missing": 0, "stale": 0,
                          "disabled": 0, "nonfinite": 0, "platform_changes": 0, "paths": 0,
-                         "estops": 0, "reinits": 0}
+                         "estops": 0, "reinits": 0, "skipped": 0}
         self.last_reject = ""
         self.status = "waiting"
         self.last: dict[str, Any] | None = None
@@ -282,10 +282,7 @@ class ControllerNode:
         if stamp < tk - self.tol:
             return  # belongs to a sample already taken
         j = self.k + int(round((stamp - tk) / self.dt))
-        if self.counters["samples"] == 0 or j - self.k > self.opt.odom_timeout / self.dt:
-            self.k = j  # a (re)start part-way along the path: begin at this sample
-        while self.k < j:  # the samples before it were missed (the clock lags the stamps)
-            self._fire(None)
+        self._skip_to(j)
         tj = self.t0 + j * self.dt
         if abs(stamp - tj) <= self.tol + 1e-9:
             if stamp >= tj - 1e-9:
@@ -297,8 +294,19 @@ class ControllerNode:
         if self.t0 is None:
             return
         now = self.now()
-        while math.isfinite(now) and now >= self.t0 + self.k * self.dt + self.wait_for:
+        if math.isfinite(now) and now >= self.t0 + self.k * self.dt + self.wait_for:
+            self._skip_to(int(math.floor((now - self.t0 - self.wait_for) / self.dt + 1e-9)))
             self._fire(self._cand)
+
+    def _skip_to(self, j: int) -> None:
+        """Samples before ``j`` whose time has passed are not run late, one after the other
+        (a (re)start part-way along the path, a stalled process): the next one is ``j``."""
+        if j > self.k:
+            if self.counters["samples"]:
+                self.counters["skipped"] += j - self.k
+            self.k = j
+            if self._cand is not None and self._cand[0] < self.t0 + j * self.dt - self.tol:
+                self._cand = None
 
     def _on_platform(self, text: str) -> None:
         try:
@@ -367,7 +375,9 @@ class ControllerNode:
                 y = meas[1]
             if self._echo is not None and t_fire - self._echo[0] <= 2 * self.dt:
                 y = np.concatenate([y, self._B @ self._echo[1]])
-            t = k * self.dt  # the planned sample time (the stamp is within the tolerance)
+            # the stamp places the measurement (the controller keeps its fast path for a stamp
+            # within its tolerance of the planned time); no measurement: the planned time
+            t = k * self.dt if meas is None else meas[0] - self.t0  # type: ignore[operator]
             try:
                 c = self.ctrl
                 cmd = c.feedback(t, y) if hasattr(c, "prepare") else c.step(t, y)
