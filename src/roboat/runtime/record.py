@@ -73,7 +73,10 @@ class LiveView:
 
     def update(self, node: Any) -> None:
         """Log the node's last sample."""
-        from foxglove import messages as m
+        try:
+            from foxglove import messages as m
+        except ImportError:  # foxglove-sdk before the messages module: the same classes
+            from foxglove import schemas as m  # type: ignore[no-redef]
 
         last = node.last or {}
         xh = last.get("x_hat")
