@@ -492,7 +492,7 @@ class ControllerNode:
         KV = T("diagnostic_msgs/msg/KeyValue")
         last = self.last or {}
         ok = self.status in ("tracking", "waiting")
-        level = 0 if ok else (1 if self.status in ("disabled", "e-stop (enable = false)") else 2)
+        level = 0 if ok else (1 if self.status.startswith(("disabled", "e-stop")) else 2)
         vals = {"status": self.status, "enabled": str(self.enabled),
                 "reference_t0": "" if self.t0 is None else repr(self.t0),
                 "alpha_hat": "" if self.alpha is None else json.dumps([float(a) for a in self.alpha]),
