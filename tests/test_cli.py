@@ -135,7 +135,7 @@ def test_plot_failure_is_a_warning(scenario_file: Path, tmp_path: Path,
 
 @pytest.mark.parametrize("argv_tail, needle", [
     (["missing.toml"], "does not exist"),
-    (["BAD"], "controller.horizon must be an integer >= 1 (got 0)"),
+    (["BAD"], "controller.horizon must be an integer in [1, 200] (got 0)"),
     (["SYNTAX"], "line 1"),
     (["CELLS"], "platform.cells"),
 ])
@@ -223,7 +223,7 @@ def test_paper_calls_run_paper(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
     out = tmp_path / "paper"
     assert main(["paper", "--reps", "2", "--out", str(out), "--seed", "3", "--quick"]) == 0
     assert calls == [{"reps": 2, "seed": 3, "out": out, "progress": True, "quick": True,
-                      "controllers": None}]
+                      "controllers": None, "force": False}]
     assert main(["paper", "--out", str(out), "--learn", "all", "--quiet"]) == 0
     assert calls[-1]["controllers"] == ("a", "b")
     printed = capsys.readouterr().out

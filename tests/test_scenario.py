@@ -153,7 +153,7 @@ def test_to_dict_omits_keys_of_other_kinds() -> None:
 def test_error_names_file_key_value_and_range(tmp_path: Path) -> None:
     p = _write(tmp_path, "[controller]\nhorizon = 0\n")
     msg = _error(p)
-    assert msg == f"{p}: controller.horizon must be an integer >= 1 (got 0)"
+    assert msg == f"{p}: controller.horizon must be an integer in [1, 200] (got 0)"
 
 
 def test_unknown_top_level_key() -> None:

@@ -1,8 +1,11 @@
-"""Command-line interface: ``roboat run``, ``roboat shapes``, ``roboat paper``.
+"""Command-line interface: ``roboat run``, ``shapes``, ``paper``, ``campaign``, ``animate``,
+``bench``.
 
-Bad input (a missing or invalid scenario, a bad option) prints ``roboat: error: ...``
-and exits with status 2; a run that fails or is interrupted part-way still saves what
-it has and exits with 1 (130 for Ctrl-C).
+Bad input (a missing or invalid scenario, a bad option, an unusable output folder, a
+missing optional extra) prints ``roboat: error: ...`` and exits with status 2, before any
+work; a run that fails part-way (an error, a diverged plant) still saves what it has and
+exits with 1. Ctrl-C exits with 130 and SIGTERM with 143, within a second or two, with
+every finished run on disk; the same command resumes.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from .model.platform import SHAPES, PlatformError
 __all__ = ["main", "build_parser", "ascii_platform"]
 
 _PROG = "roboat"
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143
 
 
 class _UsageError(Exception):
@@ -59,7 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Learning-based NMPC for reconfigurable autonomous boats: simulate "
                     "latched Roboat platforms tracking a path with LB-NMPC or a baseline.",
         epilog="Run 'roboat COMMAND --help' for the options of a command. Exit status: 0 ok, "
-               "1 run failed (results still saved), 2 bad input, 130 interrupted.")
+               "1 run failed (results still saved), 2 bad input, 130 interrupted (Ctrl-C), "
+               "143 terminated (SIGTERM); finished work is kept and the same command resumes.")
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", title="commands")
 
@@ -69,7 +73,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "docstring for every key), run it in closed loop with a progress bar on "
                     "stderr, print the metrics, and write metrics.json, meta.json, "
                     "timeseries.csv (times in seconds) and plots (path.png, error.png, and for LB-NMPC "
-                    "alpha.png, heading.png, velocity.png, tau.png) to the output directory.")
+                    "alpha.png, heading.png, velocity.png, tau.png) to the output directory. "
+                    "The same command on the same folder does nothing more if the run is complete "
+                    "(missing plots are drawn from the saved data) and runs it again if it was "
+                    "cut short; a folder holding anything else is refused unless --force. "
+                    "Ctrl-C or SIGTERM saves the samples so far (completed: false).")
     run.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file")
     run.add_argument("--out", metavar="DIR", default=None,
                      help="output directory (default: runs/<scenario name>)")
@@ -81,7 +89,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-plots", action="store_true", help="do not write plots")
     run.add_argument("--mcap", action="store_true",
                      help="also write DIR/run.mcap for Foxglove (pose, reference, hulls and "
-                          "thrust arrows, alpha and timings; needs roboat[mcap])")
+                          "thrust arrows, alpha, timings, events and detected faults; needs "
+                          "pip install \"roboat[mcap]\")")
+    run.add_argument("--force", action="store_true",
+                     help="replace whatever DIR holds (default: DIR must be empty or hold this "
+                          "same scenario's run, which is then resumed)")
 
     shapes = sub.add_parser(
         "shapes", help="list the named platform shapes",
@@ -94,11 +106,15 @@ def build_parser() -> argparse.ArgumentParser:
         "paper", help="reproduce the paper's experiments",
         description="Run the paper's experiment set (roboat.study.experiments.run_paper: the "
                     "paper's platforms with LB-NMPC and the baseline, repeated over seeds) "
-                    "and write its results to the output directory.")
+                    "and write its results to the output directory. Every finished run is "
+                    "kept under DIR/runs/ as it completes: after Ctrl-C, SIGTERM or a crash the "
+                    "same command resumes where it stopped (a folder of other results is "
+                    "refused unless --force).")
     paper.add_argument("--reps", type=_int_at_least(1), default=10, metavar="N",
                        help="repetitions per configuration (default: 10)")
-    paper.add_argument("--out", metavar="DIR", default="paper_out",
-                       help="output directory (default: paper_out)")
+    paper.add_argument("--out", metavar="DIR", default=None,
+                       help="output directory (default: paper_out, or paper_learn_out with "
+                            "--learn all)")
     paper.add_argument("--seed", type=_int_at_least(0), default=0, metavar="S",
                        help="base seed (default: 0)")
     paper.add_argument("--quick", action="store_true",
@@ -109,21 +125,28 @@ def build_parser() -> argparse.ArgumentParser:
                             "mass_damping, and alpha over a 5 s NMHE window) instead of the "
                             "default controller comparison")
     paper.add_argument("--quiet", action="store_true", help="no progress output")
+    paper.add_argument("--force", action="store_true",
+                       help="replace whatever DIR holds instead of resuming")
 
     camp = sub.add_parser(
         "campaign", help="run a sweep of scenarios (locally or on a Dask cluster)",
         description="Run every combination of the axes of a sweep file (see the roboat.study.campaign "
                     "docstring) as one scenario run each; finished runs are written under "
-                    "DIR/runs/ as they complete and skipped on a re-run; the table of axes and "
-                    "metrics goes to DIR/results.csv (and results.parquet with pyarrow).")
+                    "DIR/runs/ as they complete and skipped when the same command is run again "
+                    "(after Ctrl-C, SIGTERM or a crash); a folder of another sweep is refused "
+                    "unless --force; the table of axes and metrics goes to DIR/results.csv "
+                    "(and results.parquet with pyarrow).")
     camp.add_argument("sweep", metavar="SWEEP.toml", help="sweep file")
     camp.add_argument("--out", metavar="DIR", default="campaign_out",
                       help="output directory (default: campaign_out)")
     camp.add_argument("--workers", type=_int_at_least(1), default=None, metavar="N",
                       help="local worker processes (default: CPUs, at most 4)")
     camp.add_argument("--scheduler", metavar="ADDRESS", default=None,
-                      help="Dask distributed scheduler address, e.g. tcp://127.0.0.1:8786")
+                      help="Dask distributed scheduler address, e.g. tcp://127.0.0.1:8786 "
+                           "(needs pip install \"roboat[campaign]\")")
     camp.add_argument("--quiet", action="store_true", help="no progress bar")
+    camp.add_argument("--force", action="store_true",
+                      help="replace whatever DIR holds instead of resuming")
 
     anim = sub.add_parser(
         "animate", help="animate a saved run (GIF, or MP4 with ffmpeg)",
@@ -233,66 +256,111 @@ def _cmd_shapes(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from dataclasses import replace
-
     from .study import scenario as sc_mod
+    from .study.store import claim_output
 
     sc = sc_mod.load_scenario(Path(args.scenario))  # ScenarioError is a ValueError: exit 2
-    if args.seed is not None:
-        sc = replace(sc, seed=args.seed)
-    if args.duration is not None:
-        sc = replace(sc, duration=args.duration)
+    for opt, key in (("--seed", "seed"), ("--duration", "duration")):
+        value = getattr(args, key)
+        if value is not None:
+            try:
+                sc = sc_mod.override(sc, **{key: value})
+            except sc_mod.ScenarioError as exc:
+                raise _UsageError(f"{opt} {value:g}: {exc}") from None
+    if args.mcap:  # before any work, not after the simulation
+        from ._extras import require
+
+        require("mcap", "run --mcap")
     out_dir = Path(args.out) if args.out else Path("runs") / _safe_name(sc.name)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise _UsageError(f"--out {str(out_dir)!r} exists and is not a directory")
-    try:  # fail before the simulation, not after it
-        out_dir.mkdir(parents=True, exist_ok=True)
-        probe = out_dir / ".roboat_write_test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise _UsageError(f"cannot write results to {str(out_dir)!r}: {exc}") from None
+    resumed = claim_output(out_dir, "run", sc.to_dict(), force=args.force)
     reference = sc.build_reference()
     duration = sc.duration if sc.duration is not None else reference.end_time
+    if resumed and _complete_run(out_dir):
+        return _finish_saved_run(args, out_dir, reference)
     if not args.quiet:
         where = sc.platform.shape or f"cells {[list(c) for c in sc.platform.cells or ()]}"
+        again = " (again: the saved run was cut short)" if resumed and \
+            (out_dir / "metrics.json").is_file() else ""
         sys.stderr.write(f"{_PROG}: {sc.name}: {sc.controller.kind} on {where}, "
-                         f"{sc.path.kind} path, {duration:g} s simulated, seed {sc.seed}\n")
+                         f"{sc.path.kind} path, {duration:g} s simulated, seed {sc.seed}{again}\n")
     bar = None if args.quiet else _ProgressBar(sys.stderr, sc.name)
     try:
         result = sc_mod.simulate(sc, progress=bar)
     finally:
         if bar is not None:
             bar.close()
-    try:
-        result.save(out_dir)
-    except OSError as exc:
-        raise _UsageError(f"cannot write results to {str(out_dir)!r}: {exc}") from None
+    result.save(out_dir)
     written = [out_dir / n for n in ("metrics.json", "meta.json", "timeseries.csv",
                                       "timeseries.parquet") if (out_dir / n).is_file()]
-    if args.mcap:
+    interrupted = bool(result.meta.get("interrupted"))
+    if args.mcap and not interrupted:
         from .viz.mcap_log import write_mcap
 
-        try:
-            written.append(write_mcap(result, out_dir / "run.mcap"))
-        except ImportError as exc:
-            raise _UsageError(str(exc)) from None
-    if not args.no_plots:
+        written.append(write_mcap(result, out_dir / "run.mcap"))
+    if not args.no_plots and not interrupted:
         written += _plots(result, reference, out_dir)
-    if not args.quiet:
+    if not args.quiet and not interrupted:
         _print_metrics(result.metrics(), sys.stdout)
     sys.stdout.write(f"results written to {out_dir} ({', '.join(p.name for p in written)})\n")
     m = result.metrics()
     if m.get("solver_failures"):
         sys.stderr.write(f"{_PROG}: warning: {m['solver_failures']} of {m['n_samples']} samples fell back "
                          "to the previous plan (QP failure); check the scenario (initial offset, limits)\n")
+    _report_faults(m)
     if result.completed:
         return EXIT_OK
     err = result.meta.get("error") or "the run ended early"
     t_end = float(result.t[-1]) if result.n_samples else 0.0
-    sys.stderr.write(f"{_PROG}: error: run stopped at t = {t_end:g} s of {duration:g} s: {err} "
-                     f"(partial results saved)\n")
-    return EXIT_INTERRUPTED if result.meta.get("interrupted") else EXIT_FAILED
+    if interrupted:
+        sys.stderr.write(f"{_PROG}: {_signal_word()}: run stopped at t = {t_end:g} s of {duration:g} s; "
+                         f"the samples so far are saved in {out_dir} (completed: false; no plots); "
+                         "the same command runs it again\n")
+        return _interrupt_status()
+    sys.stderr.write(f"{_PROG}: error: run failed at t = {t_end:g} s of {duration:g} s: {err} "
+                     f"(the samples so far are saved, completed: false)\n")
+    return EXIT_FAILED
+
+
+def _complete_run(out_dir: Path) -> bool:
+    import json
+
+    try:
+        return bool(json.loads((out_dir / "metrics.json").read_text()).get("completed")) \
+            and (out_dir / "timeseries.csv").is_file()
+    except (OSError, ValueError):
+        return False
+
+
+def _finish_saved_run(args: argparse.Namespace, out_dir: Path, reference: Any) -> int:
+    """The same run is already complete in ``out_dir``: add what was asked and is missing."""
+    from .model.results import RunResult
+
+    result = RunResult.load(out_dir)
+    sys.stderr.write(f"{_PROG}: {out_dir} already holds this scenario's complete run: nothing to "
+                     "simulate (--force runs it again)\n")
+    written = []
+    if args.mcap and not (out_dir / "run.mcap").is_file():
+        from .viz.mcap_log import write_mcap
+
+        written.append(write_mcap(result, out_dir / "run.mcap"))
+    if not args.no_plots and not (out_dir / "path.png").is_file():
+        written += _plots(result, reference, out_dir)
+    if not args.quiet:
+        _print_metrics(result.metrics(), sys.stdout)
+    if written:
+        sys.stdout.write(f"added to {out_dir}: {', '.join(p.name for p in written)}\n")
+    return EXIT_OK
+
+
+def _report_faults(m: dict[str, Any]) -> None:
+    for f in m.get("detected_faults") or []:
+        when = f"t = {f['t_found']:g} s"
+        if f.get("delay_s") is not None:
+            when += f", {f['delay_s']:g} s after it failed"
+        else:
+            when += " (no failure was injected there: a false alarm)"
+        sys.stderr.write(f"{_PROG}: note: the fault monitor found thruster {f['thruster']} "
+                         f"giving no force at {when}\n")
 
 
 def _plots(result: Any, reference: Any, out_dir: Path) -> list[Path]:
@@ -306,18 +374,17 @@ def _plots(result: Any, reference: Any, out_dir: Path) -> list[Path]:
 
 
 def _cmd_paper(args: argparse.Namespace) -> int:
-    try:
-        from .study import experiments
-    except ImportError as exc:
-        sys.stderr.write(f"{_PROG}: error: the paper experiments are not available ({exc})\n")
-        return EXIT_FAILED
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise _UsageError(f"--out {str(out)!r} exists and is not a directory")
+    from .study import experiments
+    from .study.store import Interrupted
+
+    out = Path(args.out or ("paper_learn_out" if args.learn == "all" else "paper_out"))
     controllers = experiments.LEARN_SET if args.learn == "all" else None
-    summary = experiments.run_paper(reps=args.reps, seed=args.seed, out=out,
-                                    progress=not args.quiet, quick=args.quick,
-                                    controllers=controllers)
+    try:
+        summary = experiments.run_paper(reps=args.reps, seed=args.seed, out=out,
+                                        progress=not args.quiet, quick=args.quick,
+                                        controllers=controllers, force=args.force)
+    except Interrupted as stop:
+        return _interrupted_many(stop, "paper")
     table = out / "summary.md"
     if not args.quiet and table.is_file():
         sys.stdout.write(table.read_text() + "\n")
@@ -329,6 +396,14 @@ def _cmd_paper(args: argparse.Namespace) -> int:
                          f"see 'failures' in {out / 'metrics.json'}\n")
         return EXIT_FAILED
     return EXIT_OK
+
+
+def _interrupted_many(stop: Any, command: str) -> int:
+    sys.stderr.write(f"\n{_PROG}: {_signal_word()}: {stop.done} of {stop.total} runs are finished "
+                     f"and kept in {stop.out / 'runs'}; the tables in {stop.out} are marked partial. "
+                     f"The same 'roboat {command}' command resumes the other "
+                     f"{stop.total - stop.done}.\n")
+    return _interrupt_status()
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -352,25 +427,37 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
     from .study.campaign import load_sweep, run_campaign
+    from .study.store import Interrupted, RunStore
 
+    if args.scheduler:  # before any work
+        from ._extras import require
+
+        require("campaign", "campaign --scheduler", ("dask.distributed",))
     sweep = load_sweep(args.sweep)
     runs = sweep.runs()
-    done = sum((Path(args.out) / "runs" / rid / "row.json").is_file() for rid, _, _ in runs)
+    store = RunStore(args.out)
+    done = sum(store.has(rid) for rid, _, _ in runs)
     if not args.quiet:
         where = f"Dask scheduler {args.scheduler}" if args.scheduler else "local processes"
         sys.stderr.write(f"{_PROG}: campaign of {len(runs)} runs ({done} already done, "
                          f"{len(runs) - done} to run) on {where} -> {args.out}\n")
-    rows = run_campaign(sweep, args.out, workers=args.workers, scheduler=args.scheduler,
-                        progress=not args.quiet)
+    try:
+        rows = run_campaign(sweep, args.out, workers=args.workers, scheduler=args.scheduler,
+                            progress=not args.quiet, force=args.force)
+    except Interrupted as stop:
+        return _interrupted_many(stop, "campaign")
     summary = Path(args.out) / "summary.md"
     if summary.is_file():
         sys.stdout.write(summary.read_text())
     failed = sum(r.get("status") == "failed" for r in rows)
     sys.stdout.write(f"campaign results written to {args.out} (results.csv, summary.md, runs/)\n")
+    if failed:
+        sys.stderr.write(f"{_PROG}: error: {failed} of {len(rows)} runs failed; see summary.md\n")
     return EXIT_FAILED if failed else EXIT_OK
 
 
 def _cmd_animate(args: argparse.Namespace) -> int:
+    from .study.store import OutputError, check_writable
     from .viz.animate import animate_run
 
     run_dir = Path(args.run_dir)
@@ -379,7 +466,17 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     if not (run_dir / "meta.json").is_file() or not (run_dir / "timeseries.csv").is_file():
         raise _UsageError(f"{str(run_dir)!r} is not a run directory (no meta.json and "
                           "timeseries.csv; write one with 'roboat run SCENARIO --out DIR')")
-    path = animate_run(run_dir, args.out, fps=args.fps, speedup=args.speedup)
+    out = Path(args.out)
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        raise _UsageError(f"--out must end in .gif or .mp4 (got {out.name!r})")
+    if out.is_dir():
+        raise _UsageError(f"--out {str(out)!r} is a directory; give a file name ending in "
+                          f"{out.suffix or '.gif'}")
+    try:  # fail before rendering, not after
+        check_writable(out.parent)
+    except OutputError as exc:
+        raise _UsageError(f"--out: {exc}") from None
+    path = animate_run(run_dir, out, fps=args.fps, speedup=args.speedup)
     sys.stdout.write(f"animation written to {path}\n")
     return EXIT_OK
 
@@ -410,6 +507,33 @@ _COMMANDS = {"run": _cmd_run, "shapes": _cmd_shapes, "paper": _cmd_paper, "bench
              "animate": _cmd_animate, "campaign": _cmd_campaign, "cache": _cmd_cache}
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, delivered like Ctrl-C so that every command stops the same way."""
+
+
+_SIGNALS: list[str] = []  # the signals received by this main() call
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    _SIGNALS.append("SIGTERM")
+    raise _Terminated("SIGTERM")
+
+
+def _signal_word() -> str:
+    return "terminated (SIGTERM)" if "SIGTERM" in _SIGNALS else "interrupted"
+
+
+def _interrupt_status() -> int:
+    return EXIT_TERMINATED if "SIGTERM" in _SIGNALS else EXIT_INTERRUPTED
+
+
+def _os_message(exc: OSError) -> str:
+    """An OSError as one line that names the file or folder."""
+    where = exc.filename if exc.filename is not None else None
+    what = exc.strerror or str(exc)
+    return f"{what}: {str(where)!r}" if where is not None else what
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``roboat`` command.
 
@@ -422,25 +546,48 @@ def main(argv: Sequence[str] | None = None) -> int:
     -------
     int
         Exit status: 0 success, 1 the run failed part-way (results saved), 2 bad input,
-        130 interrupted by Ctrl-C. ``--help``, ``--version`` and argparse usage errors
-        raise ``SystemExit`` (0, 0 and 2) as argparse does.
+        130 interrupted by Ctrl-C, 143 terminated by SIGTERM (finished work saved in
+        both cases). ``--help``, ``--version`` and argparse usage errors raise
+        ``SystemExit`` (0, 0 and 2) as argparse does.
     """
+    import signal
+    import threading
+
+    from ._extras import MissingExtra
+
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
+    _SIGNALS.clear()
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return _COMMANDS[args.command](args)
     except KeyboardInterrupt:
-        sys.stderr.write(f"\n{_PROG}: interrupted\n")
-        return EXIT_INTERRUPTED
-    except (_UsageError, PlatformError, ValueError, OSError) as exc:
+        sys.stderr.write(f"\n{_PROG}: {_signal_word()}\n")
+        return _interrupt_status()
+    except MissingExtra as exc:
+        sys.stderr.write(f"{_PROG}: error: {exc}\n")
+        return EXIT_USAGE
+    except MemoryError as exc:
+        sys.stderr.write(f"{_PROG}: error: out of memory ({exc or 'MemoryError'}); the size caps "
+                         "of a run are in the roboat.study.scenario docs\n")
+        return EXIT_FAILED
+    except OSError as exc:
+        sys.stderr.write(f"{_PROG}: error: {_os_message(exc)}\n")
+        return EXIT_FAILED
+    except (_UsageError, PlatformError, ValueError) as exc:
         sys.stderr.write(f"{_PROG}: error: {exc}\n")
         return EXIT_USAGE
     except Exception as exc:  # noqa: BLE001 - never show a traceback to the user
         sys.stderr.write(f"{_PROG}: error: unexpected {type(exc).__name__}: {exc}\n")
         return EXIT_FAILED
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

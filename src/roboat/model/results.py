@@ -114,7 +114,11 @@ class RunResult:
         Keys: ``mean_error_m``, ``rms_error_m``, ``max_error_m``, ``final_error_m``
         (time-indexed Euclidean error), ``mean_cross_track_m``, ``max_cross_track_m``,
         ``max_abs_force_N``, ``nonfinite_commands``, ``saturated_steps``, ``n_hulls``,
-        ``completed``, ``duration_s``, ``n_samples``, the controller's counters
+        ``completed`` (with ``interrupted`` / ``diverged`` and ``error`` when it did not),
+        ``duration_s``, ``n_samples``, ``faults_detected``, ``detected_faults`` (thruster
+        name, ``t_found``, ``t_fault``, ``delay_s``, ``true_failure`` per detection) and
+        ``first_detection_delay_s`` when the controller detects faults, ``platform_changes``
+        (time, event, hull count, cells of each latch / unlatch), the controller's counters
         (``solver_failures``, ``dropped_measurements``, ...), estimation errors when the
         controller estimates, ``<param>_mean_last`` / ``_min`` / ``_max`` for each learned
         parameter, and ``<phase>_ms_median`` / ``_ms_p99`` / ``_ms_max`` per timed phase.
@@ -174,6 +178,21 @@ class RunResult:
                 out[f"{key}_ms_median"] = float(np.median(a) * 1e3)
                 out[f"{key}_ms_p99"] = float(np.percentile(a, 99) * 1e3)
                 out[f"{key}_ms_max"] = float(a.max() * 1e3)
+        for key in ("interrupted", "diverged"):
+            if self.meta.get(key):
+                out[key] = True
+        faults = list(self.meta.get("detected_faults") or [])
+        if faults or "detected_faults" in self.meta:
+            out["faults_detected"] = len(faults)
+            out["detected_faults"] = faults
+            delays = [f["delay_s"] for f in faults if f.get("delay_s") is not None]
+            out["first_detection_delay_s"] = float(min(delays)) if delays else None
+        changes = [{"t": ev.get("t"), "event": ev.get("event"), "n_hulls": len(ev["cells"]),
+                    "cells": ev["cells"]}
+                   for ev in self.meta.get("events_applied") or []
+                   if ev.get("event") in ("latch", "unlatch") and ev.get("cells")]
+        if changes:
+            out["platform_changes"] = changes
         if self.meta.get("error"):
             out["error"] = self.meta["error"]
         return out
@@ -205,7 +224,7 @@ class RunResult:
         try:
             import pandas as pd
         except ImportError as exc:  # pragma: no cover - depends on the environment
-            raise ImportError("RunResult.to_frame needs pandas: pip install pandas") from exc
+            raise ImportError('RunResult.to_frame needs pandas: pip install "roboat[parquet]"') from exc
         return pd.DataFrame(self.columns())
 
     def save(self, directory: str | Path) -> Path:

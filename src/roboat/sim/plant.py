@@ -17,6 +17,27 @@ from .disturbance import Waves
 __all__ = ["Plant"]
 
 
+def _real(name: str, v: object, lo: float, hi: float | None = None, strict: bool = True,
+          what: str = "") -> float:
+    ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) \
+        and math.isfinite(float(v)) and (float(v) > lo if strict else float(v) >= lo) \
+        and (hi is None or float(v) <= hi)
+    if not ok:
+        raise ValueError(f"Plant: {name} must be a finite number {what} (got {v!r})")
+    return float(v)
+
+
+def _vector(name: str, v: object, n: int, what: str, lo: float | None = None) -> np.ndarray:
+    try:
+        a = np.array(v, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"Plant: {name} must be {n} finite numbers {what} (got {v!r})") from None
+    if a.shape != (n,) or not np.all(np.isfinite(a)) or (lo is not None and np.any(a < lo)):
+        got = f"shape {a.shape}" if a.shape != (n,) else repr(v)
+        raise ValueError(f"Plant: {name} must be {n} finite numbers {what} (got {got})")
+    return a
+
+
 class Plant:
     """Rigid-body truth plant under zero-order hold of thruster commands.
 
@@ -45,20 +66,23 @@ class Plant:
                  waves: Waves | None = None, thruster_lag: float = 0.0,
                  reverse_efficiency: float = 1.0,
                  quadratic_drag: np.ndarray | None = None):
-        if not (0 < dt <= 0.02):
-            raise ValueError(f"plant dt must be in (0, 0.02] s (got {dt!r})")
-        if thruster_lag < 0 or not np.isfinite(thruster_lag):
-            raise ValueError(f"thruster_lag must be >= 0 s (got {thruster_lag!r})")
-        if not (0 < reverse_efficiency <= 1):
-            raise ValueError(f"reverse_efficiency must be in (0, 1] (got {reverse_efficiency!r})")
-        self.dt = float(dt)
+        if not isinstance(platform, Platform):
+            raise TypeError(f"Plant: platform must be a roboat Platform, e.g. "
+                            f"Platform.from_shape('L3') (got {type(platform).__name__})")
+        self.dt = _real("dt", dt, lo=0.0, hi=0.02, what="in (0, 0.02] s")
+        self.thruster_lag = _real("thruster_lag", thruster_lag, lo=0.0, strict=False,
+                                  what=">= 0 s")
+        self.reverse_efficiency = _real("reverse_efficiency", reverse_efficiency, lo=0.0, hi=1.0,
+                                        what="in (0, 1]")
+        if waves is not None and not callable(getattr(waves, "force", None)):
+            raise TypeError(f"Plant: waves must be a roboat.sim.Waves or None (got {type(waves).__name__})")
         self.waves = waves
-        self.thruster_lag = float(thruster_lag)
-        self.reverse_efficiency = float(reverse_efficiency)
-        self.quadratic_drag = None if quadratic_drag is None else np.asarray(quadratic_drag, float)
-        self.x = np.zeros(6) if x0 is None else np.array(x0, dtype=float).reshape(6)
+        self.quadratic_drag = None if quadratic_drag is None else _vector(
+            "quadratic_drag", quadratic_drag, 3, "(surge, sway, yaw) coefficients >= 0", lo=0.0)
+        self.x = np.zeros(6) if x0 is None else _vector(
+            "x0", x0, 6, "[E, N, psi, u, v, r] (m, m, rad, m/s, m/s, rad/s)")
         self.t = 0.0
-        self.current = np.asarray(current, dtype=float).reshape(2)
+        self.current = _vector("current", current, 2, "[E, N] (m/s)")
         self.set_platform(platform)
 
     # ------------------------------------------------------------------ configuration
@@ -139,10 +163,14 @@ class Plant:
         target = self.limit(f_cmd)
         n = max(1, int(round(duration / self.dt)))
         h = duration / n
-        f_sum = np.zeros_like(target)
         lag = self.thruster_lag
         if lag == 0 and self.waves is None and self.quadratic_drag is None:
             return self._advance_fast(target, n, h)
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverging state becomes inf/NaN
+            return self._advance_general(target, n, h, lag)
+
+    def _advance_general(self, target: np.ndarray, n: int, h: float, lag: float) -> np.ndarray:
+        f_sum = np.zeros_like(target)
         for _ in range(n):
             if lag > 0:
                 self.f_actual = target + (self.f_actual - target) * np.exp(-h / lag)
@@ -159,6 +187,9 @@ class Plant:
             k4 = self._rhs(x + h * k3, tau)
             self.x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             self.t += h
+            if not np.all(np.isfinite(self.x)):
+                self.t += (n - 1 - _) * h  # diverged: the runner ends the run
+                break
         return f_sum / n
 
     def _advance_fast(self, f: np.ndarray, n: int, h: float) -> np.ndarray:
@@ -169,12 +200,15 @@ class Plant:
         x = [float(v) for v in self.x]
         rhs = self._rhs_scalar
         h2, h6 = h / 2, h / 6
-        for _ in range(n):
-            k1 = rhs(x, t0, t1, t2)
-            k2 = rhs([x[i] + h2 * k1[i] for i in range(6)], t0, t1, t2)
-            k3 = rhs([x[i] + h2 * k2[i] for i in range(6)], t0, t1, t2)
-            k4 = rhs([x[i] + h * k3[i] for i in range(6)], t0, t1, t2)
-            x = [x[i] + h6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in range(6)]
+        try:
+            for _ in range(n):
+                k1 = rhs(x, t0, t1, t2)
+                k2 = rhs([x[i] + h2 * k1[i] for i in range(6)], t0, t1, t2)
+                k3 = rhs([x[i] + h2 * k2[i] for i in range(6)], t0, t1, t2)
+                k4 = rhs([x[i] + h * k3[i] for i in range(6)], t0, t1, t2)
+                x = [x[i] + h6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in range(6)]
+        except (OverflowError, ValueError):  # math.cos(inf): the state diverged
+            x = [math.nan] * 6
         self.x = np.array(x)
         self.t += n * h
         return f.copy()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -11,10 +12,76 @@ import numpy as np
 from ..model.reference import Reference
 from ..control.command import Command, Controller
 from ..model.results import RunResult
+from .limits import check_run_size, diverged
 from .plant import Plant
 from .sensors import Sensors
 
 __all__ = ["run_closed_loop"]
+
+
+def _check_inputs(plant: Any, sensors: Any, controller: Any, reference: Any, duration: Any,
+                  dt: Any, events: Any, measurement_hook: Any, progress: Any) -> None:
+    """Python callers get the same care as scenario files: the argument is named."""
+    for name, obj, attrs in (("plant", plant, ("advance", "x", "platform")),
+                             ("sensors", sensors, ("measure",)),
+                             ("controller", controller, ("step",)),
+                             ("reference", reference, ("state", "cross_track"))):
+        missing = [a for a in attrs if not hasattr(obj, a)]
+        if missing:
+            raise TypeError(f"run_closed_loop: {name} must have {', '.join(attrs)} (got "
+                            f"{type(obj).__name__}, without {', '.join(missing)})")
+    for name, v in (("duration", duration), ("dt", dt)):
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
+                or not math.isfinite(float(v)) or v <= 0:
+            raise ValueError(f"run_closed_loop: {name} must be a finite number of seconds > 0 "
+                             f"(got {v!r})")
+    if dt > duration:
+        raise ValueError(f"run_closed_loop: dt = {dt:g} s is longer than the run (duration = "
+                         f"{duration:g} s)")
+    for i, ev in enumerate(events):
+        t = getattr(ev, "t", None)
+        if not callable(getattr(ev, "apply", None)) or isinstance(t, bool) \
+                or not isinstance(t, (int, float)) or not math.isfinite(t) or t < 0:
+            raise ValueError(f"run_closed_loop: events[{i}] must have a time t >= 0 (s) and "
+                             f"apply(loop), e.g. roboat.sim.ThrusterFailure (got {ev!r})")
+    for name, f in (("measurement_hook", measurement_hook), ("progress", progress)):
+        if f is not None and not callable(f):
+            raise TypeError(f"run_closed_loop: {name} must be callable or None (got {f!r})")
+
+
+def _tau_bound(controller: Any) -> list[float] | None:
+    """The controller's bound on |tau| per axis (N, N, N m), if it has one."""
+    tm = getattr(controller, "tau_max", None)
+    if tm is None:
+        tm = getattr(getattr(controller, "mpc", None), "tau_max", None)
+    if tm is None:
+        return None
+    a = np.broadcast_to(np.asarray(tm, dtype=float), (3,))
+    return [float(v) for v in a] if np.all(np.isfinite(a)) else None
+
+
+def _failed_names(plant: Any) -> set[str]:
+    names = getattr(plant.platform, "thruster_names", None)
+    working = getattr(plant, "working", None)
+    if names is None or working is None:
+        return set()
+    return {n for n, ok in zip(names, working) if not ok}
+
+
+def _note_detections(controller: Any, plant: Any, t: float, seen: int,
+                     fault_times: dict[str, float], log: list[dict[str, Any]]) -> int:
+    """Append the thrusters the controller found failed since the last sample."""
+    found = getattr(controller, "detected_failures", None)
+    if not isinstance(found, list) or len(found) <= seen:
+        return seen
+    names = getattr(plant.platform, "thruster_names", ())
+    for idx in found[seen:]:
+        name = names[idx] if 0 <= idx < len(names) else f"thruster {idx}"
+        t_fault = fault_times.get(name)
+        log.append({"thruster": name, "index": int(idx), "t_found": t, "t_fault": t_fault,
+                    "delay_s": None if t_fault is None else t - t_fault,
+                    "true_failure": t_fault is not None})
+    return len(found)
 
 
 def run_closed_loop(
@@ -55,8 +122,32 @@ def run_closed_loop(
         ``corrupt``.
     progress : callable, optional
         Called with the fraction done after each sample.
+    meta : dict, optional
+        Copied into the result's ``meta``.
+
+    Returns
+    -------
+    RunResult
+        ``meta`` also holds ``completed``, ``error``, ``interrupted``, ``diverged``,
+        ``tau_max`` (the controller's bound per axis at the start, if it has one),
+        ``events_applied`` (time, kind, cells and ``tau_max`` after each event) and
+        ``detected_faults`` (thruster name, time found, fault time and delay).
+
+    Raises
+    ------
+    ValueError, TypeError
+        An argument that cannot be run (named), or a run above the size caps of
+        :mod:`roboat.sim.limits` (checked before anything is allocated).
+
+    Notes
+    -----
+    A plant state that is not finite or not physical (:func:`roboat.sim.limits.diverged`)
+    ends the run as failed (``completed = False``, ``diverged = True``); the samples
+    before it are kept.
     """
-    K = int(np.floor(duration / dt + 1e-9)) + 1
+    _check_inputs(plant, sensors, controller, reference, duration, dt, events, measurement_hook,
+                  progress)
+    K = check_run_size(float(duration), float(dt), plant.platform.n_thrusters)
     n_f = plant.platform.n_thrusters
     buf = {
         "t": np.full(K, np.nan), "x": np.full((K, 6), np.nan), "x_ref": np.full((K, 6), np.nan),
@@ -75,6 +166,11 @@ def run_closed_loop(
     meta.setdefault("cells", [list(c) for c in plant.platform.cells])
     meta["dt"] = dt
     meta["planned_duration"] = duration
+    if _tau_bound(controller) is not None:
+        meta["tau_max"] = _tau_bound(controller)
+    detections: list[dict[str, Any]] = []
+    fault_times: dict[str, float] = {}
+    n_detected = len(getattr(controller, "detected_failures", None) or [])
     pending = sorted(events, key=lambda e: e.t)
     corrupting: list[Any] = []  # applied events still corrupting measurements
     state: dict[str, Any] = {"counters": {}, "platform_log": []}
@@ -87,15 +183,24 @@ def run_closed_loop(
             t = k * dt
             while pending and pending[0].t <= t + 1e-9:
                 ev = pending.pop(0)
+                failed_before = _failed_names(plant)
                 ev.apply(loop)
                 entry = {"t": t, "event": getattr(ev, "kind", type(ev).__name__)}
                 if callable(getattr(ev, "describe", None)):
                     entry["description"] = ev.describe()
                 entry["cells"] = [list(c) for c in plant.platform.cells]
+                if _tau_bound(controller) is not None:
+                    entry["tau_max"] = _tau_bound(controller)
+                for name in _failed_names(plant) - failed_before:
+                    fault_times.setdefault(name, t)
                 state["platform_log"].append(entry)
                 if callable(getattr(ev, "corrupt", None)):
                     corrupting.append(ev)
             x = plant.x.copy()
+            why = diverged(x)
+            if why is not None:
+                meta["diverged"] = True
+                raise RuntimeError(f"diverged at t = {t:g} s: {why}")
             ym = sensors.measure(x)
             if corrupting:
                 for ev in corrupting:
@@ -148,15 +253,16 @@ def run_closed_loop(
                 if key not in timing:
                     timing[key] = np.full(K, np.nan)
                 timing[key][k] = val
+            n_detected = _note_detections(controller, plant, t, n_detected, fault_times, detections)
             k_done = k + 1
             if progress is not None:
                 progress(k_done / K)
         completed = True
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         meta["interrupted"] = True
-        meta["error"] = "interrupted (KeyboardInterrupt)"
+        meta["error"] = f"interrupted ({str(exc) or type(exc).__name__})"
     except Exception as exc:  # noqa: BLE001 - the run's data must survive any failure
-        meta["error"] = f"{type(exc).__name__}: {exc}"
+        meta["error"] = str(exc) if meta.get("diverged") else f"{type(exc).__name__}: {exc}"
     meta["completed"] = completed
     alpha = alpha_buf[:k_done]
     sl = slice(0, k_done)
@@ -172,6 +278,7 @@ def run_closed_loop(
         counters.update({f"{k}_samples": int(v) for k, v in paths.items()})
     meta["counters"] = counters
     meta["events_applied"] = state["platform_log"]
+    meta["detected_faults"] = detections
     return RunResult(
         t=buf["t"][sl], x=xs, x_ref=buf["x_ref"][sl], y=buf["y"][sl], x_hat=buf["x_hat"][sl],
         alpha=alpha, tau=buf["tau"][sl], tau_applied=buf["tau_applied"][sl],

@@ -9,11 +9,15 @@ A sweep file names a base scenario and the axes to vary::
     "disturbance.current" = [[0.0, 0.0], [0.05, 0.0]]
     "controller.kind" = ["lbnmpc", "baseline"]
 
-Every combination is one run, named by a hash of its axis values. An axis over
-``controller.kind`` drops the base's options that the other kind does not have. Each finished run is
-written atomically under ``DIR/runs/<id>/`` as it completes; a re-run skips runs that are
-already there (resumable after a crash or Ctrl-C); a failing run is recorded with its error
-and does not stop the others. The result is one table with a row per run (axes + metrics):
+Every combination is one run, named by a hash of its axis values; a sweep has at most
+:data:`MAX_RUNS` (100,000) runs, checked before any run is built. An axis over
+``controller.kind`` drops the base's options that the other kind does not have; an axis over
+``platform.shape`` replaces the base's ``platform.cells`` and the other way round. Each
+finished run is written atomically under ``DIR/runs/<id>/`` as it completes
+(:mod:`roboat.study.store`, the same mechanism as ``roboat paper``); the same command with
+the same sweep resumes (runs already there are skipped, after a crash, Ctrl-C or SIGTERM),
+a folder holding anything else is refused unless ``force``; a failing run (an error, a
+diverged plant) is recorded with its error and does not stop the others. The result is one table with a row per run (axes + metrics):
 ``DIR/results.parquet`` when pyarrow is installed, always ``DIR/results.csv``, and a summary.
 With ``scheduler`` the runs execute on a Dask distributed cluster.
 """
@@ -25,19 +29,19 @@ import csv
 import hashlib
 import itertools
 import json
+import math
 import os
-import shutil
-import sys
-import tempfile
-import time
-from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
+from .._extras import require
 from .scenario import ScenarioError, load_scenario
+from .store import Interrupted, RunStore, claim_output, execute, progress_printer, stored_rows
 
-__all__ = ["Sweep", "load_sweep", "run_campaign"]
+__all__ = ["Sweep", "load_sweep", "run_campaign", "sweep_config", "MAX_RUNS"]
+
+MAX_RUNS = 100_000
+"""Largest sweep (number of runs) a campaign accepts; checked before any run is built."""
 
 try:
     import tomllib
@@ -51,8 +55,14 @@ class Sweep:
     def __init__(self, base: dict[str, Any], axes: dict[str, list[Any]], source: str = "sweep"):
         self.base, self.axes, self.source = base, axes, source
 
+    @property
+    def size(self) -> int:
+        """Number of runs (the product of the axis lengths)."""
+        return math.prod(len(v) for v in self.axes.values())
+
     def runs(self) -> list[tuple[str, dict[str, Any], dict[str, Any]]]:
         """Every combination: ``(run_id, axis_values, scenario_dict)``, validated."""
+        _check_size(self.source, {k: len(v) for k, v in self.axes.items()})
         names = list(self.axes)
         out = []
         for combo in itertools.product(*(self.axes[n] for n in names)):
@@ -62,6 +72,12 @@ class Sweep:
                 _set(sc, key, v)
             if "controller.kind" in values:
                 _prune_controller(sc)
+            plat = sc.get("platform")
+            if isinstance(plat, dict):  # an axis over shape or cells replaces the base's other
+                if "platform.shape" in values and "platform.cells" not in values:
+                    plat.pop("cells", None)
+                if "platform.cells" in values and "platform.shape" not in values:
+                    plat.pop("shape", None)
             try:
                 load_scenario(sc)
             except ScenarioError as exc:
@@ -69,6 +85,14 @@ class Sweep:
             rid = hashlib.sha256(json.dumps(values, sort_keys=True).encode()).hexdigest()[:12]
             out.append((rid, values, sc))
         return out
+
+
+def _check_size(source: str, lengths: dict[str, int]) -> None:
+    n = math.prod(lengths.values())
+    if n > MAX_RUNS:
+        shown = " x ".join(f"{k} {v}" for k, v in lengths.items())
+        raise ScenarioError(f"{source}: the sweep has {n:,} runs ({shown}), more than the cap of "
+                            f"{MAX_RUNS:,} runs per campaign; split it into several sweeps")
 
 
 def _prune_controller(sc: dict[str, Any]) -> None:
@@ -122,42 +146,59 @@ def load_sweep(path: str | Path) -> Sweep:
             r = v["range"]
             if not (isinstance(r, list) and len(r) == 2 and all(isinstance(i, int) for i in r) and r[0] < r[1]):
                 raise ScenarioError(f"{path.name}: axes.{key}.range must be [start, stop) integers, start < stop (got {r!r})")
+            if r[1] - r[0] > MAX_RUNS:
+                raise ScenarioError(f"{path.name}: axes.{key}.range {r!r} has {r[1] - r[0]:,} values, "
+                                    f"more than the cap of {MAX_RUNS:,} runs per campaign")
             parsed[key] = list(range(r[0], r[1]))
         elif isinstance(v, list) and v:
             parsed[key] = v
         else:
             raise ScenarioError(f"{path.name}: axes.{key} must be a non-empty list of values or "
                                 f"{{ range = [start, stop] }} (got {v!r})")
+    _check_size(path.name, {k: len(v) for k, v in parsed.items()})
     return Sweep(base, parsed, source=path.name)
 
 
 def _run_one(run_id: str, values: dict[str, Any], scenario: dict[str, Any], out: str) -> dict[str, Any]:
-    """Worker: simulate one run and write it atomically; returns its table row."""
+    """Worker: simulate one run and store it atomically; returns its table row.
+
+    A run interrupted part-way (Ctrl-C, SIGTERM) is not stored: ``KeyboardInterrupt``
+    propagates and the run is done again on resume. A run that fails (an error, a
+    diverged plant) is stored with its error and status ``failed``.
+    """
     from .scenario import simulate
 
     row: dict[str, Any] = {"run_id": run_id, **{k: json.dumps(v) if isinstance(v, list) else v
                                                  for k, v in values.items()}}
-    final = Path(out) / "runs" / run_id
-    tmp = Path(tempfile.mkdtemp(prefix=f".{run_id}.", dir=Path(out) / "runs"))
+    res = None
     try:
         res = simulate(load_scenario(scenario))
-        res.save(tmp)
-        m = res.metrics()
-        row.update({k: v for k, v in m.items() if isinstance(v, (int, float, str, bool)) or v is None})
-        row["status"] = "ok" if res.completed else "incomplete"
     except Exception as exc:  # noqa: BLE001 - a failing run is recorded, the others go on
         row["status"] = "failed"
         row["error"] = f"{type(exc).__name__}: {exc}"
-    (tmp / "row.json").write_text(json.dumps(row))
-    if final.exists():
-        shutil.rmtree(final)
-    os.replace(tmp, final)
-    return row
+    if res is not None:
+        if res.meta.get("interrupted"):
+            raise KeyboardInterrupt(res.meta.get("error", "interrupted"))
+        m = res.metrics()
+        row.update({k: v for k, v in m.items() if isinstance(v, (int, float, str, bool)) or v is None})
+        row["status"] = "ok" if res.completed else "failed"
+        if not res.completed:
+            row["error"] = res.meta.get("error") or "the run ended early"
+    return RunStore(out).write(run_id, row, result=res)
+
+
+def _run_task(task: tuple[str, dict[str, Any], dict[str, Any], str]) -> dict[str, Any]:
+    return _run_one(*task)
+
+
+def sweep_config(sweep: Sweep) -> dict[str, Any]:
+    """What determines a campaign's results (compared when a folder is resumed)."""
+    return {"base": sweep.base, "axes": sweep.axes}
 
 
 def run_campaign(sweep: Sweep, out: str | Path, workers: int | None = None,
                  scheduler: str | None = None, progress: bool = True,
-                 max_runs: int | None = None) -> list[dict[str, Any]]:
+                 max_runs: int | None = None, force: bool = False) -> list[dict[str, Any]]:
     """Run every not yet finished run of ``sweep`` and write the table.
 
     Parameters
@@ -165,64 +206,59 @@ def run_campaign(sweep: Sweep, out: str | Path, workers: int | None = None,
     sweep : Sweep
         From :func:`load_sweep`.
     out : path
-        Output directory; ``runs/<id>/`` per run, ``results.csv`` (+ ``.parquet``), ``summary.md``.
+        Output folder (:func:`roboat.study.store.claim_output`: resumed if it holds this
+        sweep's runs, refused if it holds anything else): ``runs/<id>/`` per run,
+        ``results.csv`` (+ ``.parquet``), ``summary.md``.
     workers : int, optional
-        Local processes (default: CPUs). Ignored with ``scheduler``.
+        Local processes (default: CPUs, at most 4). Ignored with ``scheduler``.
     scheduler : str, optional
-        Address of a Dask distributed scheduler (``tcp://host:8786``) to run on.
+        Address of a Dask distributed scheduler (``tcp://host:8786``) to run on; needs
+        ``pip install "roboat[campaign]"`` (checked before any work).
     progress : bool
         Progress bar with ETA on stderr.
     max_runs : int, optional
         Stop after this many new runs (the rest stays for a later resume).
+    force : bool
+        Replace whatever ``out`` holds.
 
     Returns
     -------
     list of dict
-        One row per run of the sweep (finished earlier or now).
+        One row per finished run of the sweep (earlier or now).
+
+    Raises
+    ------
+    roboat.study.store.Interrupted
+        On Ctrl-C or SIGTERM, after the finished runs' table was written (marked partial).
     """
+    if scheduler:
+        require("campaign", "campaign --scheduler", ("dask.distributed",))
     out = Path(out)
-    (out / "runs").mkdir(parents=True, exist_ok=True)
-    for stale in (out / "runs").glob(".*"):  # half-written runs of a killed campaign
-        shutil.rmtree(stale, ignore_errors=True)
     runs = sweep.runs()
-    done = {rid for rid, _, _ in runs if (out / "runs" / rid / "row.json").is_file()}
-    todo = [r for r in runs if r[0] not in done]
+    claim_output(out, "campaign", sweep_config(sweep), force=force)
+    store = RunStore(out)
+    store.prepare()
+    done = {rid for rid, _, _ in runs if store.has(rid)}
+    todo = [(rid, v, sc, str(out)) for rid, v, sc in runs if rid not in done]
     if max_runs is not None:
         todo = todo[: max(0, int(max_runs))]
-    from .experiments import _progress_printer
-
-    tick = _progress_printer(len(todo)) if (progress and todo) else (lambda label: None)
-    if todo and scheduler:
-        from dask.distributed import Client, as_completed as d_completed
-
-        with Client(scheduler) as client:
-            futs = [client.submit(_run_one, rid, v, sc, str(out), key=f"roboat-{rid}", pure=False)
-                    for rid, v, sc in todo]
-            for f in d_completed(futs):
-                row = f.result()
-                tick(f"{row['run_id']} {row['status']}")
-    elif todo:
-        n = workers or min(4, os.cpu_count() or 1)
-        if n <= 1:
-            for rid, v, sc in todo:
-                row = _run_one(rid, v, sc, str(out))
-                tick(f"{rid} {row['status']}")
-        else:
-            with ProcessPoolExecutor(max_workers=n) as ex:
-                futs = [ex.submit(_run_one, rid, v, sc, str(out)) for rid, v, sc in todo]
-                for f in as_completed(futs):
-                    row = f.result()
-                    tick(f"{row['run_id']} {row['status']}")
-    rows = []
-    for rid, v, _ in runs:
-        p = out / "runs" / rid / "row.json"
-        if p.is_file():
-            rows.append(json.loads(p.read_text()))
-    _write_table(rows, out, list(sweep.axes))
+    tick = progress_printer(len(runs), done=len(done)) if (progress and todo) else (lambda label: None)
+    n = workers or min(4, os.cpu_count() or 1)
+    interrupted = False
+    try:
+        execute(_run_task, todo, lambda row: tick(f"{row['run_id']} {row['status']}"),
+                workers=n, scheduler=scheduler)
+    except KeyboardInterrupt:
+        interrupted = True
+    rows = list(stored_rows(store, [rid for rid, _, _ in runs]).values())
+    _write_table(rows, out, list(sweep.axes), planned=len(runs), interrupted=interrupted)
+    if interrupted:
+        raise Interrupted(len(rows), len(runs), out)
     return rows
 
 
-def _write_table(rows: list[dict[str, Any]], out: Path, axes: list[str]) -> None:
+def _write_table(rows: list[dict[str, Any]], out: Path, axes: list[str], planned: int | None = None,
+                 interrupted: bool = False) -> None:
     cols: list[str] = ["run_id", *axes, "status"]
     for r in rows:
         for k in r:
@@ -250,12 +286,22 @@ def _write_table(rows: list[dict[str, Any]], out: Path, axes: list[str]) -> None
     for r in rows:
         if r.get("status") == "ok" and r.get("mean_error_m") is not None:
             groups.setdefault(tuple(str(r.get(k)) for k in keys), []).append(float(r["mean_error_m"]))
-    lines = ["# roboat campaign", "", f"{len(rows)} runs; "
-             f"{sum(r.get('status') == 'ok' for r in rows)} ok, "
-             f"{sum(r.get('status') == 'failed' for r in rows)} failed, "
-             f"{sum(r.get('status') == 'incomplete' for r in rows)} incomplete.", "",
-             "| " + " | ".join(keys + ["runs", "mean error (m)", "min", "max"]) + " |",
-             "|" + "---|" * (len(keys) + 4)]
+    planned = len(rows) if planned is None else planned
+    lines = ["# roboat campaign", ""]
+    if len(rows) < planned:
+        why = "interrupted" if interrupted else "stopped early"
+        lines += [f"**PARTIAL: {len(rows)} of {planned} runs finished ({why}).** The same "
+                  "command with the same sweep file resumes the rest.", ""]
+    lines += [f"{len(rows)} runs; "
+              f"{sum(r.get('status') == 'ok' for r in rows)} ok, "
+              f"{sum(r.get('status') == 'failed' for r in rows)} failed.", "",
+              "One row per combination of the axes other than `seed`: `runs` is how many finished "
+              "runs (seeds) completed in it, `mean error (m)` the mean over those runs of each "
+              "run's time-indexed Euclidean tracking error averaged over the run, `min` and `max` "
+              "the smallest and largest of those per-run means. Failed runs are not in the "
+              "table; they are listed below. Every run's metrics are in `results.csv`.", "",
+              "| " + " | ".join(keys + ["runs", "mean error (m)", "min", "max"]) + " |",
+              "|" + "---|" * (len(keys) + 4)]
     for g, errs in sorted(groups.items()):
         lines.append("| " + " | ".join(list(g) + [str(len(errs)), f"{sum(errs) / len(errs):.4f}",
                                                    f"{min(errs):.4f}", f"{max(errs):.4f}"]) + " |")

@@ -28,7 +28,6 @@ import platform as _platform
 import sys
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -37,8 +36,10 @@ import numpy as np
 from ..model.platform import Platform
 from ..model.reference import Racetrack
 from ..model.results import RunResult, _write_json
+from .store import Interrupted, RunStore, claim_output, execute, progress_printer, stored_rows
 
-__all__ = ["CONFIGS", "CONTROLLERS", "PAPER_MEAN_ERROR", "PAPER_STEP_MS", "run_one", "run_paper"]
+__all__ = ["CONFIGS", "CONTROLLERS", "PAPER_MEAN_ERROR", "PAPER_STEP_MS", "DEFAULT_SET", "LEARN_SET",
+           "run_one", "run_paper", "run_id", "paper_config", "summary_markdown"]
 
 CONFIGS = ("single", "side_by_side", "back_to_front", "L3")
 PAPER_MEAN_ERROR = {"single": 0.0950, "side_by_side": 0.1115, "back_to_front": 0.1259, "L3": 0.1191}
@@ -96,24 +97,57 @@ def run_one(config: str, controller: str, seed: int, duration: float | None = No
     return run_closed_loop(plant, sensors, ctrl, ref, duration or ref.end_time, meta=meta)
 
 
-def _task(args: tuple[str, str, int, float | None]) -> tuple[str, str, int, RunResult | str]:
-    config, controller, seed, duration = args
+def run_id(config: str, controller: str, seed: int) -> str:
+    """The name of one paper run under ``DIR/runs/``."""
+    return f"{config}_{controller}_seed{seed}"
+
+
+def _series(res: RunResult) -> dict[str, np.ndarray]:
+    """What the summary and the figures over all repetitions need of a run."""
+    out = {"t": res.t, "error": res.error, "alpha": res.alpha}
+    out.update({f"timing_{k}": np.asarray(v, dtype=float) for k, v in res.timing.items()})
+    return out
+
+
+def _task(args: tuple[str, str, int, float | None, str, bool]) -> dict[str, Any]:
+    """Worker: one run, stored atomically under ``out/runs/`` (the full time series when
+    ``full``, else metrics and compact series); returns its row."""
+    config, controller, seed, duration, out, full = args
+    rid = run_id(config, controller, seed)
+    row: dict[str, Any] = {"run_id": rid, "config": config, "controller": controller, "seed": seed}
+    t0 = time.perf_counter()
     try:
-        return config, controller, seed, run_one(config, controller, seed, duration)
+        res = run_one(config, controller, seed, duration)
     except Exception as exc:  # noqa: BLE001 - one failing configuration must not stop the rest
-        return config, controller, seed, f"{type(exc).__name__}: {exc}"
+        row.update(status="failed", error=f"{type(exc).__name__}: {exc}")
+        return RunStore(out).write(rid, row)
+    if res.meta.get("interrupted"):  # not stored: done again on resume
+        raise KeyboardInterrupt(res.meta.get("error", "interrupted"))
+    m = res.metrics()
+    row.update({k: v for k, v in m.items() if isinstance(v, (int, float, str, bool)) or v is None})
+    row["alpha_names"] = list(res.meta.get("alpha_names") or [])
+    row["wall_s"] = time.perf_counter() - t0
+    row["status"] = "ok" if res.completed else "failed"
+    if not res.completed:
+        row["error"] = res.meta.get("error") or "the run ended early"
+    return RunStore(out).write(rid, row, result=res, series=_series(res), full=full)
 
 
 def _stats(values: Sequence[float]) -> dict[str, float | None]:
+    """Mean, sample standard deviation (ddof 1; None for one value), min and max."""
     a = np.asarray([v for v in values if v is not None and np.isfinite(v)], dtype=float)
     if not a.size:
-        return {"mean": None, "std": None, "min": None, "max": None}
-    return {"mean": float(a.mean()), "std": float(a.std()), "min": float(a.min()), "max": float(a.max())}
+        return {"mean": None, "std": None, "min": None, "max": None, "n": 0}
+    return {"mean": float(a.mean()), "std": float(a.std(ddof=1)) if a.size > 1 else None,
+            "min": float(a.min()), "max": float(a.max()), "n": int(a.size)}
 
 
-def _summarise(runs: list[RunResult]) -> dict[str, Any]:
-    ms = [r.metrics() for r in runs]
+def _summarise(rows: list[dict[str, Any]], series: list[dict[str, np.ndarray]]) -> dict[str, Any]:
+    """One table cell: the finished runs (``rows``, each run's metrics) of a configuration
+    and controller, and their stored series (pooled compute times)."""
+    ms = rows
     out: dict[str, Any] = {
+        "n_runs": len(ms),
         "mean_errors_m": [m["mean_error_m"] for m in ms],
         "mean_error_m": _stats([m["mean_error_m"] for m in ms])["mean"],
         "mean_error_stats": _stats([m["mean_error_m"] for m in ms]),
@@ -123,9 +157,9 @@ def _summarise(runs: list[RunResult]) -> dict[str, Any]:
         "nonfinite_commands": int(sum(m["nonfinite_commands"] for m in ms)),
         "saturated_steps": int(sum(m["saturated_steps"] for m in ms)),
         "completed": all(m["completed"] for m in ms),
-        "seeds": [r.meta.get("seed") for r in runs],
+        "seeds": [m.get("seed") for m in ms],
     }
-    names = runs[0].meta.get("alpha_names") or []
+    names = ms[0].get("alpha_names") or []
     if "alpha_mean_last" in ms[0]:
         out["alpha_mean_last30s"] = _stats([m.get("alpha_mean_last") for m in ms])
         out["alpha_min"] = _stats([m.get("alpha_min") for m in ms])["min"]
@@ -134,37 +168,19 @@ def _summarise(runs: list[RunResult]) -> dict[str, Any]:
         out["learned_mean_last30s"] = {
             n: _stats([m.get(f"{n}_mean_last") for m in ms])["mean"] for n in names}
     for key in ("step", "total", "feedback", "prepare", "mhe", "nmpc", "allocation"):
-        vals = np.concatenate([r.timing[key] for r in runs if key in r.timing]) if key in runs[0].timing else None
-        if vals is not None and vals.size:
-            vals = vals[np.isfinite(vals)]
+        arrays = [s[f"timing_{key}"] for s in series if f"timing_{key}" in s]
+        vals = np.concatenate(arrays) if arrays else np.zeros(0)
+        vals = vals[np.isfinite(vals)]
+        if vals.size:
             out[f"{key}_ms_median"] = float(np.median(vals) * 1e3)
             out[f"{key}_ms_p99"] = float(np.percentile(vals, 99) * 1e3)
     if "mean_estimation_error_m" in ms[0]:
-        out["mean_estimation_error_m"] = _stats([m["mean_estimation_error_m"] for m in ms])["mean"]
-        out["mean_measurement_error_m"] = _stats([m["mean_measurement_error_m"] for m in ms])["mean"]
+        out["mean_estimation_error_m"] = _stats([m.get("mean_estimation_error_m") for m in ms])["mean"]
+        out["mean_measurement_error_m"] = _stats([m.get("mean_measurement_error_m") for m in ms])["mean"]
     return out
 
 
-def _progress_printer(total: int, stream: Any = sys.stderr) -> Callable[[str], None]:
-    start = time.perf_counter()
-    state = {"done": 0, "tenth": -1}
-    tty = bool(getattr(stream, "isatty", lambda: False)())
-
-    def tick(label: str) -> None:
-        state["done"] += 1
-        d = state["done"]
-        el = time.perf_counter() - start
-        eta = el / d * (total - d)
-        bar = "#" * int(30 * d / total)
-        line = f"[{bar:<30}] {d}/{total} runs  {el:5.0f}s elapsed  ETA {eta:4.0f}s  {label:<32}"
-        if tty:  # redraw in place
-            stream.write("\r" + line + ("\n" if d == total else ""))
-        elif int(10 * d / total) != state["tenth"]:  # a log file: one line per tenth
-            state["tenth"] = int(10 * d / total)
-            stream.write(line.rstrip() + "\n")
-        stream.flush()
-
-    return tick
+_progress_printer = progress_printer  # the old private name, for callers of this module
 
 
 def _warm_kernels(controllers: Sequence[str], progress: bool) -> None:
@@ -183,11 +199,40 @@ def _warm_kernels(controllers: Sequence[str], progress: bool) -> None:
               file=sys.stderr, flush=True)
 
 
+def paper_config(reps: int = 10, seed: int = 0, quick: bool = False,
+                 controllers: Sequence[str] | None = None, configs: Sequence[str] = CONFIGS,
+                 duration: float | None = None) -> dict[str, Any]:
+    """The effective settings of :func:`run_paper` (what a resumed folder must match)."""
+    if isinstance(reps, bool) or int(reps) != reps or reps < 1:
+        raise ValueError(f"reps must be an integer >= 1 (got {reps!r})")
+    if quick:
+        reps = 1
+        duration = duration or 40.0
+        controllers = controllers or ("lbnmpc", "lbnmpc_frozen", "baseline")
+    controllers = list(controllers or DEFAULT_SET)
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)} (got {c!r})")
+    for c in configs:
+        Platform.from_shape(c)  # validates the name
+    if duration is not None and not (np.isfinite(duration) and 0 < duration <= 86400):
+        raise ValueError(f"duration must be in (0, 86400] s (got {duration!r})")
+    return {"reps": int(reps), "seed": int(seed), "controllers": controllers,
+            "configs": list(configs), "duration": duration}
+
+
 def run_paper(reps: int = 10, seed: int = 0, out: str | Path = "paper_out", progress: bool = True,
               quick: bool = False, controllers: Sequence[str] | None = None,
               configs: Sequence[str] = CONFIGS, workers: int | None = None,
-              duration: float | None = None) -> dict[str, Any]:
+              duration: float | None = None, force: bool = False) -> dict[str, Any]:
     """Run the paper's experiments and write ``metrics.json``, ``summary.md``, figures.
+
+    Every finished run is stored at once under ``out/runs/<config>_<controller>_seed<s>/``
+    (:mod:`roboat.study.store`, the mechanism ``roboat campaign`` uses): metrics, meta
+    and compact series (error, learned parameters, compute times) for every run, and the
+    full time series for the first repetition of each cell. The same call on the same
+    folder resumes where an earlier one stopped; a folder of other results is refused
+    (``force`` replaces it).
 
     Parameters
     ----------
@@ -196,7 +241,7 @@ def run_paper(reps: int = 10, seed: int = 0, out: str | Path = "paper_out", prog
     seed : int
         Seed of repetition 0; repetition r uses ``seed + r``.
     out : path
-        Output directory (created).
+        Output folder (created).
     progress : bool
         Print a progress bar with ETA on stderr.
     quick : bool
@@ -210,74 +255,70 @@ def run_paper(reps: int = 10, seed: int = 0, out: str | Path = "paper_out", prog
         Parallel processes (default: the number of CPUs, at most 4).
     duration : float, optional
         Simulated seconds per run (default: one lap, 108 s).
+    force : bool
+        Replace whatever ``out`` holds.
 
     Returns
     -------
     dict
         The content of ``metrics.json``.
+
+    Raises
+    ------
+    roboat.study.store.Interrupted
+        On Ctrl-C or SIGTERM, after ``metrics.json`` and ``summary.md`` of the finished
+        runs were written (``"partial": true``; no figures).
     """
-    if int(reps) != reps or reps < 1:
-        raise ValueError(f"reps must be an integer >= 1 (got {reps!r})")
-    if quick:
-        reps = 1
-        duration = duration or 40.0
-        controllers = controllers or ("lbnmpc", "lbnmpc_frozen", "baseline")
-    controllers = list(controllers or DEFAULT_SET)
-    for c in controllers:
-        if c not in CONTROLLERS:
-            raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)} (got {c!r})")
-    for c in configs:
-        Platform.from_shape(c)  # validates the name
+    cfg = paper_config(reps, seed, quick, controllers, configs, duration)
+    reps, controllers, configs, duration = cfg["reps"], cfg["controllers"], cfg["configs"], cfg["duration"]
     outdir = Path(out)
-    outdir.mkdir(parents=True, exist_ok=True)
-    tasks = [(cfg, ctl, seed + r, duration) for cfg in configs for ctl in controllers for r in range(int(reps))]
+    resumed = claim_output(outdir, "paper", cfg, force=force)
+    store = RunStore(outdir)
+    store.prepare()
+    tasks = [(c, ctl, seed + r, duration, str(outdir), r == 0)
+             for c in configs for ctl in controllers for r in range(reps)]
+    todo = [t for t in tasks if not store.has(run_id(*t[:3]))]
     workers = workers or min(4, os.cpu_count() or 1)
     t0 = time.perf_counter()
-    _warm_kernels(controllers, progress)  # build (or find) the native kernels once, here
-    tick = _progress_printer(len(tasks)) if progress else (lambda label: None)
-    results: dict[tuple[str, str], list[RunResult]] = {}
-    failures: list[dict[str, Any]] = []
-
-    def collect(item: tuple[str, str, int, RunResult | str]) -> None:
-        cfg, ctl, s, res = item
-        if isinstance(res, str):
-            failures.append({"config": cfg, "controller": ctl, "seed": s, "error": res})
-        else:
-            if not res.completed:
-                failures.append({"config": cfg, "controller": ctl, "seed": s,
-                                 "error": res.meta.get("error", "incomplete")})
-            results.setdefault((cfg, ctl), []).append(res)
-        tick(f"{cfg}/{ctl} seed {s}")
-
-    if workers > 1 and len(tasks) > 1:
-        with ProcessPoolExecutor(max_workers=workers) as ex:
-            futs = [ex.submit(_task, t) for t in tasks]
-            for f in as_completed(futs):
-                collect(f.result())
-    else:
-        for t in tasks:
-            collect(_task(t))
-    wall = time.perf_counter() - t0
+    interrupted = False
+    try:
+        if todo:
+            _warm_kernels(controllers, progress)  # build (or find) the native kernels once, here
+        tick = progress_printer(len(tasks), done=len(tasks) - len(todo)) if progress and todo \
+            else (lambda label: None)
+        execute(_task, todo, lambda row: tick(f"{row['config']}/{row['controller']} seed {row['seed']}"),
+                workers=workers)
+    except KeyboardInterrupt:
+        interrupted = True
+    rows = stored_rows(store, [run_id(*t[:3]) for t in tasks])
     metrics: dict[str, Any] = {
         "command": " ".join(sys.argv) if sys.argv else "run_paper",
-        "reps": int(reps), "seed": seed, "wall_time_s": wall,
+        "reps": reps, "seed": seed, "wall_time_s": time.perf_counter() - t0,
         "duration_s": duration or Racetrack().end_time,
+        "partial": len(rows) < len(tasks), "runs_done": len(rows), "runs_planned": len(tasks),
+        "runs_resumed": len(tasks) - len(todo) if resumed else 0,
         "machine": {"python": sys.version.split()[0], "platform": _platform.platform(),
                     "processor": _platform.processor() or _platform.machine(),
                     "cpus": os.cpu_count(), "workers": workers},
         "paper": {"mean_error_m": PAPER_MEAN_ERROR, "step_ms": PAPER_STEP_MS},
-        "configs": {}, "failures": failures,
+        "configs": {}, "failures": [],
     }
-    for cfg in configs:
-        metrics["configs"][cfg] = {}
+    for r in sorted(rows.values(), key=lambda r: r["run_id"]):
+        if r.get("status") != "ok":
+            metrics["failures"].append({"config": r["config"], "controller": r["controller"],
+                                        "seed": r["seed"], "error": r.get("error", "failed")})
+    for c in configs:
+        metrics["configs"][c] = {}
         for ctl in controllers:
-            runs = sorted(results.get((cfg, ctl), []), key=lambda r: r.meta.get("seed", 0))
-            if runs:
-                metrics["configs"][cfg][ctl] = _summarise(runs)
-                runs[0].save(outdir / "runs" / f"{cfg}_{ctl}_seed{runs[0].meta['seed']}")
+            ok = sorted((r for r in rows.values() if r["config"] == c and r["controller"] == ctl
+                         and r.get("status") == "ok"), key=lambda r: r["seed"])
+            if ok:
+                metrics["configs"][c][ctl] = _summarise(ok, [store.series(r["run_id"]) for r in ok])
     _write_json(outdir / "metrics.json", metrics)
     (outdir / "summary.md").write_text(summary_markdown(metrics))
-    _figures(results, controllers, configs, outdir)
+    if interrupted:
+        raise Interrupted(len(rows), len(tasks), outdir)
+    _figures(store, rows, controllers, configs, outdir, seed)
     return metrics
 
 

@@ -81,6 +81,33 @@ is unknown (the message lists the keys of the kind).
     # kind = "latch"         # thruster_failure (hull, thruster, known) | sensor_dropout
     # cell = [1, 1]          # (duration) | outlier (size, direction) | nan_measurement |
     #                        # latch (cell) | unlatch (hull) | current_change (current)
+
+**Size caps** (fixed; checked when the file is loaded, before anything is allocated; the
+message names the key and the cap):
+
+=====================================  ===============================================
+``duration``                           at most 86,400 s (one simulated day)
+samples x logged numbers               at most 50,000,000 (400 MB): ``duration /
+                                       controller.dt`` samples of ~40 + 2 per thruster
+                                       numbers; a day at 5 Hz fits up to ~45 hulls
+``controller.horizon``, ``mhe_horizon`` at most 200 samples
+``controller.integrator_steps``        at most 50
+``path.laps``                          at most 1,000
+``platform.cells``                     at most 256 hulls
+``disturbance.waves.components``       at most 1,000
+a campaign sweep                       at most 100,000 runs (:mod:`roboat.study.campaign`)
+=====================================  ===============================================
+
+**Values that cannot be simulated meaningfully** are rejected at load too:
+``controller.dt`` longer than the run (the duration, or the path's end time when no
+duration is given); a controller model step ``controller.dt / integrator_steps`` above
+2 s (the hull's surge time constant m11 / zeta_u is 0.92 s: explicit RK4 is unstable
+beyond 2.57 s); and ``path.speed`` plus the current's magnitude (``disturbance.current``
+and every ``current_change`` event) at or above the platform's top speed through the
+water (:func:`top_speed`: all forward thrust against the surge drag, 2.98 m/s for any
+platform of Roboat hulls with linear drag). A run whose plant state still becomes non-finite or
+unphysical (speed above 50 m/s or yaw rate above 50 rad/s, :mod:`roboat.sim.limits`)
+ends as failed (``completed = false``, the reason in ``error``), its samples kept.
 """
 
 from __future__ import annotations
@@ -104,10 +131,26 @@ from ..model.platform import SHAPES, Platform, PlatformError
 from ..model.reference import FigureEight, Racetrack, Reference, Waypoints
 from ..model.results import RunResult
 from ..sim.events import Event, EventError, events_from_tables
+from ..sim.limits import MAX_DURATION_S, check_run_size
 
-__all__ = ["Scenario", "ScenarioError", "load_scenario", "simulate", "PlatformConfig", "PathConfig",
-           "SensorsConfig", "WavesConfig", "DisturbanceConfig", "ControllerConfig", "InitialConfig",
-           "PlantConfig"]
+__all__ = ["Scenario", "ScenarioError", "load_scenario", "simulate", "override", "top_speed",
+           "PlatformConfig", "PathConfig", "SensorsConfig", "WavesConfig", "DisturbanceConfig",
+           "ControllerConfig", "InitialConfig", "PlantConfig", "MAX_HORIZON", "MAX_INTEGRATOR_STEPS",
+           "MAX_MODEL_STEP", "MAX_LAPS", "MAX_WAVE_COMPONENTS", "MAX_HULLS", "MAX_DURATION_S"]
+
+MAX_HORIZON = 200
+"""Largest ``controller.horizon`` and ``controller.mhe_horizon`` (samples; 40 s at 5 Hz)."""
+MAX_INTEGRATOR_STEPS = 50
+"""Largest ``controller.integrator_steps`` (RK4 steps per sample in the controller's model)."""
+MAX_MODEL_STEP = 2.0
+"""Longest step (s) of the controller's RK4 model, ``controller.dt / integrator_steps``: the
+hull's fastest mode (surge, m11 / zeta_u = 0.92 s) makes explicit RK4 unstable beyond 2.57 s."""
+MAX_LAPS = 1000
+"""Largest ``path.laps``."""
+MAX_WAVE_COMPONENTS = 1000
+"""Largest ``disturbance.waves.components``."""
+MAX_HULLS = 256
+"""Largest platform (``platform.cells``), in hulls."""
 
 _Vec = tuple[float, ...]
 _Check = Callable[[Any], Any]
@@ -153,9 +196,10 @@ def _num(gt: float | None = None, ge: float | None = None, le: float | None = No
                   and (le is None or v <= le), "a finite number" + rng, float)
 
 
-def _int(ge: int) -> _Check:
-    return _check(lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= ge,
-                  f"an integer >= {ge}")
+def _int(ge: int, le: int | None = None) -> _Check:
+    return _check(lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= ge
+                  and (le is None or v <= le),
+                  f"an integer >= {ge}" if le is None else f"an integer in [{ge}, {le:,}]")
 
 
 def _choice(*choices: str) -> _Check:
@@ -212,7 +256,7 @@ class PathConfig:
     straight: float | None = _f(6.0, _num(ge=0))
     radius: float | None = _f(0.2 / 0.13, _num(gt=0))
     direction: str | None = _f("cw", _choice("cw", "ccw"))
-    laps: int | None = _f(1, _int(1))
+    laps: int | None = _f(1, _int(1, MAX_LAPS))
     start: _Vec | None = _f((0.0, 0.0, 0.0), _vec(3, "[E, N, psi]"))
     points: tuple[tuple[float, float], ...] | None = _f(None, _points)
     corner_radius: float | None = _f(None, _num(gt=0))
@@ -232,7 +276,7 @@ class WavesConfig:
     amplitude: float = _f(1.0, _num(ge=0))
     period: float = _f(2.0, _num(gt=0))
     direction: float = _f(0.0, _num())
-    components: int = _f(5, _int(1))
+    components: int = _f(5, _int(1, MAX_WAVE_COMPONENTS))
     yaw_arm: float = _f(0.1, _num(ge=0))
 
 
@@ -251,15 +295,15 @@ class ControllerConfig:
     """``[controller]``: keys that the kind does not take are None."""
     kind: str = _f("lbnmpc", _choice(*_CTRL_KEYS))
     dt: float = _f(0.2, _num(gt=0))
-    horizon: int = _f(15, _int(1))
+    horizon: int = _f(15, _int(1, MAX_HORIZON))
     alpha0: float | _Vec = _f(1.0, _alpha0)
     learn: str | None = _f("alpha", _learn)
     weights: str | None = _f("tuned", _choice("tuned", "paper"))
     input_reference: str | None = _f("hold", _choice("hold", "zero"))
     freeze_alpha: bool | None = _f(False, _bool)
     tau_max: float | None = _f(None, _num(gt=0))
-    integrator_steps: int | None = _f(1, _int(1))
-    mhe_horizon: int | None = _f(None, _int(2))
+    integrator_steps: int | None = _f(1, _int(1, MAX_INTEGRATOR_STEPS))
+    mhe_horizon: int | None = _f(None, _int(2, MAX_HORIZON))
     estimate_current: bool | None = _f(False, _bool)
     detect_failures: bool | None = _f(True, _bool)
     param_filter: float | None = _f(0.0, _num(ge=0))
@@ -288,7 +332,7 @@ class Scenario:
     """One validated run (see the module docstring); ``source`` names it in messages."""
     name: str = _f("run", _text)
     seed: int = _f(0, _int(0))
-    duration: float | None = _f(None, _num(gt=0))
+    duration: float | None = _f(None, _num(gt=0, le=MAX_DURATION_S))
     platform: PlatformConfig = field(default_factory=PlatformConfig)
     path: PathConfig = field(default_factory=PathConfig)
     sensors: SensorsConfig = field(default_factory=SensorsConfig)
@@ -383,6 +427,10 @@ def _kind(src: str, data: Any, prefix: str, cls: type) -> str:
 
 
 def _read_platform(src: str, data: Any) -> PlatformConfig:
+    if isinstance(data, Mapping) and isinstance(data.get("cells"), list) \
+            and len(data["cells"]) > MAX_HULLS:
+        raise ScenarioError(f"{src}: platform.cells has {len(data['cells']):,} hulls, more than the "
+                            f"cap of {MAX_HULLS}")
     v = _table(src, data, "platform", PlatformConfig, defaults={"shape": None})
     if v["shape"] is not None and v["cells"] is not None:
         raise ScenarioError(f"{src}: platform.shape and platform.cells are both given "
@@ -441,12 +489,63 @@ def _from_dict(data: Any, src: str) -> Scenario:
         raise ScenarioError(f"{src}: controller.dt must be >= plant.dt = {sc.plant.dt:g} "
                             f"(got {sc.controller.dt:g})")
     end = sc.build_reference().end_time  # waypoint fillets etc. are checked by the reference
+    platform = sc.build_platform()
+    _check_feasible(sc, platform, end)
     try:
-        events = events_from_tables(data.get("events", []), sc.build_platform(),
+        events = events_from_tables(data.get("events", []), platform,
                                     sc.duration if sc.duration is not None else end)
     except EventError as exc:
         raise ScenarioError(f"{src}: {exc}") from None
+    for i, ev in enumerate(events):
+        if getattr(ev, "kind", None) == "current_change":
+            _check_speed(sc, platform, ev.current, f"events[{i}].current")
     return replace(sc, events=events)
+
+
+def top_speed(platform: Platform, quadratic_drag: Sequence[float] | None = None) -> float:
+    """The fastest steady surge through the water (m/s): every thruster's forward force
+    against the platform's surge damping (and quadratic drag, if given)."""
+    tau_u = float(np.abs(platform.B[0]) @ platform.f_max)
+    d = float(platform.damping_matrix[0, 0])
+    q = 0.0 if quadratic_drag is None else platform.n_hulls * float(quadratic_drag[0])
+    return tau_u / d if q <= 0 else (-d + math.sqrt(d * d + 4 * q * tau_u)) / (2 * q)
+
+
+def _check_speed(sc: Scenario, platform: Platform, current: Sequence[float], where: str) -> None:
+    u_max = top_speed(platform, sc.disturbance.quadratic_drag)
+    c = math.hypot(*current)
+    need = sc.path.speed + c
+    if need >= u_max:
+        what = (f"path.speed {sc.path.speed:g} m/s" if c == 0 else
+                f"path.speed {sc.path.speed:g} m/s plus the current ({where}) {c:g} m/s")
+        raise ScenarioError(
+            f"{sc.source}: {what} is at or above the top speed of this platform through the water, "
+            f"{u_max:.2f} m/s (all forward thrust against its surge drag): no thruster set can "
+            f"follow the path; the sum must stay below it")
+
+
+def _check_feasible(sc: Scenario, platform: Platform, path_end: float) -> None:
+    """Values that pass every key's own check but cannot be simulated meaningfully."""
+    src, c = sc.source, sc.controller
+    _check_speed(sc, platform, sc.disturbance.current, "disturbance.current")
+    duration = sc.duration if sc.duration is not None else path_end
+    what = "duration" if sc.duration is not None else \
+        "duration (none given, so the path's end time: its length / path.speed)"
+    try:
+        check_run_size(duration, c.dt, platform.n_thrusters, what=what)
+    except ValueError as exc:
+        raise ScenarioError(f"{src}: {exc}") from None
+    if c.dt > duration:
+        raise ScenarioError(f"{src}: controller.dt = {c.dt:g} s is longer than the run ({what} = "
+                            f"{duration:g} s): the controller would act once")
+    steps = c.integrator_steps or 1
+    if c.dt / steps > MAX_MODEL_STEP:
+        hint = ("raise controller.integrator_steps or shorten controller.dt"
+                if c.kind == "lbnmpc" else "shorten controller.dt")
+        raise ScenarioError(f"{src}: controller.dt = {c.dt:g} s is too long a control period"
+                            + (f" for {steps} integrator step(s)" if c.kind == "lbnmpc" else "")
+                            + f": at most {MAX_MODEL_STEP:g} s per model step (the hull's surge "
+                            f"time constant is 0.92 s); {hint}")
 
 
 def load_scenario(scenario: str | Path | Mapping[str, Any] | Scenario) -> Scenario:
@@ -485,6 +584,20 @@ def load_scenario(scenario: str | Path | Mapping[str, Any] | Scenario) -> Scenar
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: TOML syntax error: {exc}") from None
     return _from_dict(data, str(path))
+
+
+def override(scenario: Scenario, **changes: Any) -> Scenario:
+    """``scenario`` with top-level keys (``seed``, ``duration``, ``name``) replaced and every
+    check of :func:`load_scenario` run again (caps and feasibility included).
+
+    Raises
+    ------
+    ScenarioError
+        As :func:`load_scenario`, naming the key.
+    """
+    data = scenario.to_dict()
+    data.update({k: v for k, v in changes.items() if v is not None})
+    return _from_dict(data, scenario.source)
 
 
 def simulate(scenario: Scenario | str | Path | Mapping[str, Any],

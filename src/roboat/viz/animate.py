@@ -124,9 +124,13 @@ def animate_run(run: str | Path | RunResult, out: str | Path, fps: float = 10.0,
     writer: Any = manim.PillowWriter(fps=fps) if suffix == ".gif" else manim.FFMpegWriter(fps=fps)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.stem + ".part" + out.suffix)
-    with writer.saving(fig, str(tmp), dpi):
-        for k in frames:
-            draw(int(k))
-            writer.grab_frame()
-    tmp.replace(out)
+    try:
+        with writer.saving(fig, str(tmp), dpi):
+            for k in frames:
+                draw(int(k))
+                writer.grab_frame()
+        tmp.replace(out)
+    except BaseException:  # Ctrl-C, SIGTERM, a full disk: no half-written file stays
+        tmp.unlink(missing_ok=True)
+        raise
     return out
