@@ -355,7 +355,9 @@ def _finish_saved_run(args: argparse.Namespace, out_dir: Path, reference: Any) -
 def _report_faults(m: dict[str, Any]) -> None:
     for f in m.get("detected_faults") or []:
         when = f"t = {f['t_found']:g} s"
-        if f.get("delay_s") is not None:
+        if f.get("again"):
+            when += " again (the controller forgot it at a platform change)"
+        elif f.get("delay_s") is not None:
             when += f", {f['delay_s']:g} s after it failed"
         else:
             when += " (no failure was injected there: a false alarm)"

@@ -60,6 +60,15 @@ def _tau_bound(controller: Any) -> list[float] | None:
     return [float(v) for v in a] if np.all(np.isfinite(a)) else None
 
 
+def _param_bounds(controller: Any) -> dict[str, list[float]] | None:
+    """The learned parameters' bounds of the controller's estimator, by name, if known."""
+    pset = getattr(getattr(controller, "mhe", None), "pset", None)
+    names, lo, hi = (getattr(pset, k, None) for k in ("names", "lower", "upper"))
+    if names is None or lo is None or hi is None or not (len(names) == len(lo) == len(hi)):
+        return None
+    return {str(n): [float(a), float(b)] for n, a, b in zip(names, lo, hi)}
+
+
 def _failed_names(plant: Any) -> set[str]:
     names = getattr(plant.platform, "thruster_names", None)
     working = getattr(plant, "working", None)
@@ -78,9 +87,10 @@ def _note_detections(controller: Any, plant: Any, t: float, seen: int,
     for idx in found[seen:]:
         name = names[idx] if 0 <= idx < len(names) else f"thruster {idx}"
         t_fault = fault_times.get(name)
-        log.append({"thruster": name, "index": int(idx), "t_found": t, "t_fault": t_fault,
-                    "delay_s": None if t_fault is None else t - t_fault,
-                    "true_failure": t_fault is not None})
+        again = any(f["thruster"] == name for f in log)
+        log.append({"thruster": name, "index": int(idx), "t_found": round(t, 9), "t_fault": t_fault,
+                    "delay_s": None if t_fault is None else round(t - t_fault, 9),
+                    "true_failure": t_fault is not None, "again": again})
     return len(found)
 
 
@@ -168,6 +178,8 @@ def run_closed_loop(
     meta["planned_duration"] = duration
     if _tau_bound(controller) is not None:
         meta["tau_max"] = _tau_bound(controller)
+    if _param_bounds(controller) is not None:
+        meta["param_bounds"] = _param_bounds(controller)
     detections: list[dict[str, Any]] = []
     fault_times: dict[str, float] = {}
     n_detected = len(getattr(controller, "detected_failures", None) or [])

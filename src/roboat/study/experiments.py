@@ -314,132 +314,16 @@ def run_paper(reps: int = 10, seed: int = 0, out: str | Path = "paper_out", prog
                          and r.get("status") == "ok"), key=lambda r: r["seed"])
             if ok:
                 metrics["configs"][c][ctl] = _summarise(ok, [store.series(r["run_id"]) for r in ok])
-    _write_json(outdir / "metrics.json", metrics)
-    (outdir / "summary.md").write_text(summary_markdown(metrics))
+    try:
+        _write_json(outdir / "metrics.json", metrics)
+        (outdir / "summary.md").write_text(summary_markdown(metrics))
+        if not interrupted:
+            _paper_figures(store, rows, controllers, configs, outdir, seed)
+    except KeyboardInterrupt:  # while writing the tables or figures: the runs are all kept
+        interrupted = True
     if interrupted:
         raise Interrupted(len(rows), len(tasks), outdir)
-    _figures(store, rows, controllers, configs, outdir, seed)
     return metrics
 
 
-def _fmt(v: Any, spec: str = ".4f") -> str:
-    return "—" if v is None else format(v, spec)
-
-
-def summary_markdown(metrics: dict[str, Any]) -> str:
-    """The ``summary.md`` table: our results beside the paper's."""
-    lines = [
-        "# roboat paper — simulated reproduction of Kayacan et al., Sec. IV-B",
-        "",
-        f"{metrics['reps']} repetition{'s' if metrics['reps'] != 1 else ''} per cell, seeds {metrics['seed']}..{metrics['seed'] + metrics['reps'] - 1} "
-        f"(paired across controllers), {metrics['duration_s']:.0f} s of the paper racetrack "
-        f"(one lap = {Racetrack().end_time:.0f} s), paper sensor noise. "
-        f"Wall time {metrics['wall_time_s']:.0f} s on {metrics['machine']['cpus']} CPUs "
-        f"({metrics['machine']['processor']}).",
-        "",
-        "Mean time-indexed Euclidean error (m), mean ± std over repetitions:",
-        "",
-    ]
-    ctls = sorted({c for cfg in metrics["configs"].values() for c in cfg}, key=list(CONTROLLERS).index)
-    lines.append("| configuration | paper (pool) | " + " | ".join(ctls) + " |")
-    lines.append("|---|---|" + "---|" * len(ctls))
-    for cfg, row in metrics["configs"].items():
-        cells = []
-        for c in ctls:
-            s = row.get(c, {}).get("mean_error_stats")
-            cells.append("—" if not s or s["mean"] is None else f"{s['mean']:.4f} ± {s['std']:.4f}")
-        lines.append(f"| {cfg} | {PAPER_MEAN_ERROR.get(cfg, float('nan')):.4f} | " + " | ".join(cells) + " |")
-    lines += ["", "Learned alpha (mean over the last 30 s, averaged over repetitions; range over the run), "
-              "mean cross-track error, and compute per sample (median / p99, ms; the paper: "
-              f"{PAPER_STEP_MS} ms):", "",
-              "| configuration | controller | alpha (last 30 s) | alpha range, or the learned set (last 30 s) | cross-track (m) | max |f| (N) "
-              "| non-finite cmds | step ms median | step ms p99 (under load) | feedback ms median |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
-    for cfg, row in metrics["configs"].items():
-        for c in ctls:
-            s = row.get(c)
-            if not s:
-                continue
-            a = s.get("alpha_mean_last30s", {}) or {}
-            rng = "—" if s.get("alpha_min") is None else f"[{s['alpha_min']:.2f}, {s['alpha_max']:.2f}]"
-            learned = s.get("learned_mean_last30s") or {}
-            if a.get("mean") is None and learned:
-                a = {"mean": None}
-                rng = ", ".join(f"{k} {v:.2f}" for k, v in learned.items() if v is not None)
-            lines.append(
-                f"| {cfg} | {c} | {_fmt(a.get('mean'), '.2f')} | {rng} | {_fmt(s['mean_cross_track_m'])} "
-                f"| {_fmt(s['max_abs_force_N'], '.1f')} | {s['nonfinite_commands']} "
-                f"| {_fmt(s.get('total_ms_median', s.get('step_ms_median')), '.3f')} "
-                f"| {_fmt(s.get('total_ms_p99', s.get('step_ms_p99')), '.3f')} "
-                f"| {_fmt(s.get('feedback_ms_median'), '.3f')} |")
-    lines += ["", "What one alpha can and cannot represent (from the truth plant of each shape): "
-              "surge-equivalent alpha = M_p11 / m11 (the hull count), yaw-equivalent alpha = "
-              "sqrt(M_p33 / m33) (inertia) to sqrt(D_p33 / zeta_r) (damping); a single alpha "
-              "settles in between.", "",
-              "| configuration | surge alpha (= k_trans) | yaw alpha (inertia) | yaw alpha (damping) "
-              "| k_yaw_inertia | k_yaw_damping |",
-              "|---|---|---|---|---|---|"]
-    for cfg in metrics["configs"]:
-        try:
-            pf = Platform.from_shape(cfg)
-        except ValueError:
-            continue
-        M, D, h = pf.mass_matrix, pf.damping_matrix, pf.hull
-        lines.append(f"| {cfg} | {M[0, 0] / h.m11:.2f} | {np.sqrt(M[2, 2] / h.m33):.2f} "
-                     f"| {np.sqrt(D[2, 2] / h.zeta_r):.2f} | {M[2, 2] / h.m33:.2f} "
-                     f"| {D[2, 2] / h.zeta_r:.2f} |")
-    notes = {
-        "lbnmpc_paper": "`lbnmpc_paper` is the paper's cost as printed (weights (26), no input "
-                        "reference): holding 0.2 m/s costs more than the position error, so the "
-                        "platform follows the moving reference metres behind. This is the known "
-                        "problem of the literal cost (also measured in acados, IPOPT and do-mpc), not "
-                        "a solver failure; `lbnmpc` penalises tau - tau_ref instead.",
-        "lbnmpc_frozen": "`lbnmpc_frozen` keeps alpha = 1: the right model for the single hull (where "
-                         "it beats learning: alpha-hat is noisy sample to sample), 0.3-0.7 m off on "
-                         "the others: the value of learning.",
-        "baseline": "`baseline` is line-of-sight guidance with PID surge and heading.",
-        "baseline_sway": "`baseline_sway` adds a PI loop on the cross-track error through the sway "
-                         "thrusters and is given the hull count for its feed-forward: a strong, "
-                         "low-bandwidth, fully actuated PID; it is the one to beat.",
-        "lbnmpc_no_pn": "`lbnmpc_no_pn` is the paper's exact-model NMHE: on multi-hull platforms one "
-                        "alpha cannot fit the data and the state estimate is biased.",
-        "lbnmpc_trans_yaw": "`lbnmpc_trans_yaw` learns separate alphas for translation and yaw.",
-        "lbnmpc_mass_damping": "`lbnmpc_mass_damping` learns the hull-count factor and separate yaw "
-                               "inertia and damping factors (exact for any platform: compare the "
-                               "learned values with the table above); once the NMHE has process "
-                               "noise, estimation noise rather than model mismatch limits accuracy.",
-        "lbnmpc_window25": "`lbnmpc_window25` learns alpha over a 5 s NMHE window (25 samples) instead "
-                           "of the paper's 3 s: a smoother alpha-hat, less surge ripple, the lowest "
-                           "error here, for about 0.1 ms more per sample; the default keeps the paper's "
-                           "window.",
-    }
-    lines += ["", "Reading the table:", ""]
-    lines += [f"- {notes[c]}" for c in ctls if c in notes]
-    lines += ["- Compute times in this table are measured while the other runs execute in parallel "
-              "processes (p99 includes scheduling): use `roboat bench` for timing.",
-              "- With one repetition the ± column is 0 by construction."]
-    if metrics.get("failures"):
-        lines += ["", "## Failures", ""]
-        for f in metrics["failures"]:
-            lines.append(f"- {f['config']} / {f['controller']} seed {f['seed']}: {f['error']}")
-    lines += ["", "Controllers (LB-NMPC variants all use the paper's |tau_i| <= 40): "
-              + "; ".join(f"`{k}` = {v}" for k, v in CONTROLLERS.items() if k in ctls), ""]
-    return "\n".join(lines)
-
-
-def _figures(results: dict[tuple[str, str], list[RunResult]], controllers: list[str],
-             configs: Sequence[str], outdir: Path) -> None:
-    try:
-        from ..viz.plots import plot_paper
-    except Exception as exc:  # noqa: BLE001 - figures are optional, data is not
-        print(f"roboat: warning: figures skipped ({exc})", file=sys.stderr)
-        return
-    main = "lbnmpc" if "lbnmpc" in controllers else controllers[0]
-    first = {cfg: sorted(results[(cfg, main)], key=lambda r: r.meta["seed"])[0]
-             for cfg in configs if (cfg, main) in results}
-    box = {f"{cfg} / {ctl}": [r.metrics()["mean_error_m"] for r in results[(cfg, ctl)]]
-           for cfg in configs for ctl in controllers if (cfg, ctl) in results}
-    try:
-        plot_paper(first, Racetrack(), outdir / "figures", boxplot_data=box, paper_means=PAPER_MEAN_ERROR)
-    except Exception as exc:  # noqa: BLE001
-        print(f"roboat: warning: figures failed ({type(exc).__name__}: {exc})", file=sys.stderr)
+from .paper_report import paper_figures as _paper_figures, summary_markdown  # noqa: E402
