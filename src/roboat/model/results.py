@@ -242,10 +242,10 @@ class RunResult:
             else np.zeros((0, len(names)))
         tmp = d / "timeseries.csv.tmp"
         with open(tmp, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(names)
-            for row in data:
-                w.writerow([repr(float(v)) for v in row])
+            csv.writer(fh).writerow(names)
+            rows = data.tolist()  # Python floats: repr round-trips exactly (and is fast)
+            for i in range(0, len(rows), 4096):
+                fh.write("".join(",".join(map(repr, r)) + "\r\n" for r in rows[i:i + 4096]))
         tmp.replace(d / "timeseries.csv")
         try:  # optional columnar export
             import pyarrow as pa

@@ -9,6 +9,10 @@ Topics (log time = simulation time from t = 0):
   as an arrow (length proportional to force) in ``base_link``; it follows latch/unlatch.
 * ``/alpha``, ``/timing``, ``/tracking`` (JSON): learned parameters, compute per phase (ms),
   tracking error and cross-track distance, as plottable series.
+* ``/events`` (JSON, one message at each event's time): kind, description, the platform's
+  cells and hull count after it and the controller's tau bound; ``/faults`` (JSON, at the
+  time found): each thruster the controller's fault monitor found failed, with the fault's
+  time and the detection delay.
 """
 
 from __future__ import annotations
@@ -44,8 +48,10 @@ def write_mcap(run: str | Path | RunResult, path: str | Path, arrow_scale: float
         from mcap.writer import CompressionType, Writer
         from mcap_protobuf.schema import register_schema
     except ImportError as exc:
-        raise ImportError("MCAP logs need: pip install mcap mcap-protobuf-support "
-                          "foxglove-schemas-protobuf (or pip install \"roboat[mcap]\")") from exc
+        from .._extras import MissingExtra
+
+        raise MissingExtra("MCAP logs need mcap, mcap-protobuf-support and "
+                           "foxglove-schemas-protobuf: pip install \"roboat[mcap]\"") from exc
     result = run if isinstance(run, RunResult) else RunResult.load(run)
     path = Path(path)
     if path.suffix.lower() != ".mcap":
@@ -84,10 +90,27 @@ def write_mcap(run: str | Path | RunResult, path: str | Path, arrow_scale: float
         w.add_message(proto_channel("/reference", SceneUpdate), log_time=0, publish_time=0,
                       data=ref.SerializeToString())
         names = result.meta.get("alpha_names") or [f"p{i}" for i in range(result.alpha.shape[1])]
+        extra = []  # events and detected faults, written in log-time order with the samples
+        for ev in result.meta.get("events_applied") or []:
+            msg = {"event": ev.get("event"), "t": ev.get("t"), "description": ev.get("description"),
+                   "cells": ev.get("cells"), "n_hulls": len(ev.get("cells") or []) or None,
+                   "tau_max": ev.get("tau_max")}
+            extra.append((max(ns(float(ev.get("t", 0.0)) - t0), 0), "/events", msg))
+        for f in result.meta.get("detected_faults") or []:
+            extra.append((max(ns(float(f["t_found"]) - t0), 0), "/faults", dict(f)))
+        extra.sort(key=lambda e: e[0])
+
+        def flush_extra(until: int | None) -> None:
+            while extra and (until is None or extra[0][0] <= until):
+                st, topic, msg = extra.pop(0)
+                w.add_message(json_channel(topic), log_time=st, publish_time=st,
+                              data=json.dumps(msg).encode())
+
         platforms: dict[str, Platform] = {}
         for k in range(result.n_samples):
             t = float(result.t[k]) - t0
             stamp = ns(t)
+            flush_extra(stamp)
             E, N, psi = (float(v) for v in result.x[k, :3])
             tf = FrameTransform(parent_frame_id="world", child_frame_id="base_link")
             tf.timestamp.FromNanoseconds(stamp)
@@ -134,6 +157,7 @@ def write_mcap(run: str | Path | RunResult, path: str | Path, arrow_scale: float
             w.add_message(json_channel("/tracking"), log_time=stamp, publish_time=stamp,
                           data=json.dumps({"error_m": float(result.error[k]),
                                            "cross_track_m": float(result.cross_track[k])}).encode())
+        flush_extra(None)
         w.finish()
     tmp.replace(path)
     return path
