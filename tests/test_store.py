@@ -143,3 +143,23 @@ def test_public_names() -> None:
     for mod in (importlib.import_module("roboat.sim"), importlib.import_module("roboat.study.store")):
         for name in mod.__all__:
             assert getattr(mod, name) is not None
+
+
+def test_paper_summary_explains_its_columns_for_the_repetitions_run(tmp_path: Path) -> None:
+    from roboat.study.experiments import run_paper
+
+    m = run_paper(reps=2, out=tmp_path / "two", progress=False, controllers=("baseline",),
+                  configs=("single",), workers=1, duration=4.0)
+    text = (tmp_path / "two" / "summary.md").read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| single | 0.0950"))
+    assert " ± " in row and "over the 2 repetitions" in text and "sample standard deviation" in text
+    assert "`paper (pool)`: the mean error the paper reports" in text
+    assert m["configs"]["single"]["baseline"]["mean_error_stats"]["n"] == 2
+    run_paper(reps=1, out=tmp_path / "one", progress=False, controllers=("baseline",),
+              configs=("single",), workers=1, duration=4.0)
+    text = (tmp_path / "one" / "summary.md").read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| single | 0.0950"))
+    assert "±" not in row and "with a single repetition there is no spread" in text
+    with pytest.raises(OutputError, match="reps = 2 here, 1 there"):
+        run_paper(reps=2, out=tmp_path / "one", progress=False, controllers=("baseline",),
+                  configs=("single",), workers=1, duration=4.0)
