@@ -24,7 +24,7 @@ class Waves:
     direction : float
         Direction the waves travel towards, radians from east (CCW).
     components : int
-        Number of sinusoids (>= 1).
+        Number of sinusoids, 1 to 1000.
     yaw_arm : float
         Moment arm (m) of the wave yaw moment.
     seed : int
@@ -37,8 +37,10 @@ class Waves:
             raise ValueError(f"waves.amplitude must be >= 0 N (got {amplitude!r})")
         if not np.isfinite(period) or period <= 0:
             raise ValueError(f"waves.period must be > 0 s (got {period!r})")
-        if int(components) != components or components < 1:
-            raise ValueError(f"waves.components must be an integer >= 1 (got {components!r})")
+        if isinstance(components, bool) or not isinstance(components, (int, float, np.integer)) \
+                or not np.isfinite(components) or int(components) != components \
+                or not 1 <= components <= 1000:
+            raise ValueError(f"waves.components must be an integer in [1, 1000] (got {components!r})")
         rng = np.random.default_rng(seed)
         w0 = 2 * np.pi / period
         self.omega = w0 * (1.0 + 0.3 * (rng.random(int(components)) - 0.5))

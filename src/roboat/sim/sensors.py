@@ -31,7 +31,8 @@ class Sensors:
                  yaw_rate_std: float = 0.01, seed: int | np.random.Generator = 0):
         for name, v in (("position_std", position_std), ("heading_std", heading_std),
                         ("yaw_rate_std", yaw_rate_std)):
-            if not np.isfinite(v) or v < 0:
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
+                    or not np.isfinite(v) or v < 0:
                 raise ValueError(f"sensors.{name} must be a finite number >= 0 (got {v!r})")
         self.std = np.array([position_std, position_std, heading_std, yaw_rate_std], dtype=float)
         self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
