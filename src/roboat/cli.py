@@ -230,7 +230,8 @@ def _fmt(v: Any) -> str:
 def _print_metrics(metrics: dict[str, Any], out: TextIO) -> None:
     """A two-column table; per-phase timings are left to metrics.json."""
     rows = [(k, _fmt(v)) for k, v in metrics.items()
-            if not re.search(r"_ms_(median|p99|max)$", k) or k.startswith(("step_", "total_"))]
+            if (not re.search(r"_ms_(median|p99|max)$", k) or k.startswith(("step_", "total_")))
+            and not isinstance(v, (list, dict))]  # lists (faults, platform changes): metrics.json
     width = max(len(k) for k, _ in rows)
     out.write(f"{'metric':<{width}}  value\n{'-' * width}  {'-' * 12}\n")
     for k, v in rows:

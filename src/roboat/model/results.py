@@ -191,8 +191,7 @@ class RunResult:
                     "cells": ev["cells"]}
                    for ev in self.meta.get("events_applied") or []
                    if ev.get("event") in ("latch", "unlatch") and ev.get("cells")]
-        if changes:
-            out["platform_changes"] = changes
+        out["platform_changes"] = changes
         if self.meta.get("error"):
             out["error"] = self.meta["error"]
         return out

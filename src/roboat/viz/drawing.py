@@ -365,7 +365,7 @@ def shape_label(result: RunResult) -> str:
     m = result.meta
     base = m.get("shape") or m.get("platform") or m.get("config")
     n0 = int(m.get("n_hulls") or len(m.get("cells") or []) or 0)
-    if not base:
+    if not base or str(base).startswith("cells"):  # a custom shape: say how many hulls
         base = f"{n0} hull{'s' * (n0 != 1)}" if n0 else ""
     steps = []
     prev = [list(c) for c in m.get("cells") or []]
