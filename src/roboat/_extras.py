@@ -13,6 +13,9 @@ EXTRAS: dict[str, tuple[str, ...]] = {
 }
 """The modules each extra of ``pip install "roboat[extra]"`` installs (pyproject.toml)."""
 
+_PACKAGES = {"dask": "dask[distributed]", "mcap_protobuf": "mcap-protobuf-support",
+             "foxglove_schemas_protobuf": "foxglove-schemas-protobuf"}
+
 
 class MissingExtra(ImportError):
     """An optional feature was asked for without the packages it needs; the message names
@@ -36,7 +39,10 @@ def require(extra: str, feature: str, modules: tuple[str, ...] | None = None) ->
         try:
             importlib.import_module(name)
         except ImportError:
-            missing.append(name.split(".")[0])
+            top = name.split(".")[0]
+            missing.append(_PACKAGES.get(top, top))
     if missing:
-        raise MissingExtra(f"{feature} needs {', '.join(dict.fromkeys(missing))}, which is not "
-                           f"installed: pip install \"roboat[{extra}]\"")
+        names = list(dict.fromkeys(missing))
+        raise MissingExtra(f"{feature} needs {', '.join(names)}, which "
+                           f"{'is' if len(names) == 1 else 'are'} not installed: "
+                           f"pip install \"roboat[{extra}]\"")
