@@ -198,6 +198,8 @@ def run_bench(steps: int = 1000, sizes: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 6
     t0 = time.perf_counter()
     res = run_one("L3", "lbnmpc", seed)
     w = time.perf_counter() - t0
+    if res.meta.get("interrupted"):  # the runner keeps a cut-short run's data; the bench stops
+        raise KeyboardInterrupt(res.meta.get("error", "interrupted"))
     out["simulation"] = {"simulated_s": float(res.t[-1]), "wall_s": w,
                          "sim_s_per_wall_s": float(res.t[-1] / w),
                          "loop_wall_s_main_run": loop_wall}
