@@ -1,4 +1,4 @@
-"""The package's layers (DESIGN.md section 11): imports go one way, old paths still work."""
+"""The package's layers (docs/architecture.md): imports go one way, old paths still work."""
 
 from __future__ import annotations
 

@@ -47,8 +47,8 @@ def test_closed_loop_is_identical_with_and_without_the_compiler():
         plant = Plant(pf, x0=np.array([*ref.start_pose, 0, 0, 0]))
         ctrl = LBNMPC(pf, ref, compiled=compiled)
         runs.append(run_closed_loop(plant, Sensors(seed=3), ctrl, ref, 12.0))
-    np.testing.assert_allclose(runs[0].forces, runs[1].forces, atol=1e-7)
-    np.testing.assert_allclose(runs[0].x_hat, runs[1].x_hat, atol=1e-9)
+    np.testing.assert_allclose(runs[0].forces, runs[1].forces, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(runs[0].x_hat, runs[1].x_hat, rtol=0, atol=1e-11)
 
 
 def test_soft_state_bounds_behave_the_same_on_both_backends():
@@ -62,5 +62,5 @@ def test_soft_state_bounds_behave_the_same_on_both_backends():
         runs.append((run_closed_loop(plant, Sensors(seed=3), ctrl, ref, 30.0), ctrl))
     (a, ca_), (b, cb) = runs
     assert ca_.solver_failures == 0 and cb.solver_failures == 0
-    np.testing.assert_allclose(a.forces, b.forces, atol=1e-6)
+    np.testing.assert_allclose(a.forces, b.forces, rtol=0, atol=1e-9)  # DAQP on both: its tolerances
     assert np.abs(a.tau).max() <= 40.0 + 1e-9

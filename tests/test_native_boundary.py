@@ -102,3 +102,25 @@ def test_bad_arrays_do_not_reach_the_native_sample() -> None:
     for name, bad in (("counters", np.zeros(4)), ("tau_sent", np.zeros(4)), ("w_meas", np.zeros(4, np.float32))):
         with pytest.raises(build.KernelUnavailable, match=name):
             NativeSample(ctrl.mhe.solver.kernel, ctrl.mpc.solver.kernel, **{**kw, name: bad})
+
+
+def test_a_damaged_cached_library_is_rebuilt_not_loaded(tmp_path, monkeypatch) -> None:
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    NMHE()
+    so = next((tmp_path / "roboat").glob("roboat_mhe_*.so"))
+    bad = so.with_suffix(".bad")
+    bad.write_bytes(so.read_bytes()[:1000])  # truncated: dlopen would crash the process
+    bad.replace(so)  # a new file (the loaded one stays mapped, as in another process)
+    assert NMHE().solver.backend == "compiled"
+    assert so.stat().st_size > 1000  # built again
+
+
+def test_clearing_the_cache_removes_libraries_with_their_records(tmp_path, monkeypatch) -> None:
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    NMHE()
+    d = tmp_path / "roboat"
+    (d / "tmpbuilding").mkdir()  # a build in progress elsewhere: left alone
+    n, freed = build.clear_cache()
+    assert n >= 2 and freed > 0
+    assert not list(d.glob("roboat_*.so")) and not list(d.glob("roboat_*.json"))
+    assert (d / "tmpbuilding").exists()

@@ -1,6 +1,6 @@
 """Tests for roboat.model.platform: geometry, B, truth M_p / D_p and validation.
 
-Expected values are worked out by hand from the hull geometry of DESIGN §3:
+Expected values are worked out by hand from the hull geometry of the design (hulls 0.90 x 0.45 m, thrusters in a "+"):
 hull 0.90 m x 0.45 m, cell (i, j) -> hull centre (0.90 i, 0.45 j), thrusters per hull
 f1 (0, +0.225) +x, f2 (0, -0.225) +x, f3 (+0.45, 0) +y, f4 (-0.45, 0) +y, and a B column
 [d_x, d_y, x d_y - y d_x] with (x, y) taken from the platform CM. For the f1/f2 type
@@ -368,8 +368,8 @@ def test_hull_map_round_trip_and_json_keys():
 
 
 @pytest.mark.parametrize("ids, msg", [
-    ([0, 0, 1], "unique"), ([0, 1], "one id per cell"), ([0, -1, 2], ">= 0"),
-    ([0, 1.5, 2], ">= 0"), ("012", "string"), ([0, True, 2], ">= 0"),
+    ([0, 0, 1], "unique"), ([0, 1], "one id per cell"), ([0, -1, 2], "integers in"),
+    ([0, 1.5, 2], "integers in"), ("012", "string"), ([0, True, 2], "integers in"), ([0, 2**40, 1], "integers in"),
 ])
 def test_bad_hull_ids_are_rejected_with_the_reason(ids, msg):
     with pytest.raises(PlatformError, match=msg):

@@ -28,10 +28,14 @@ CASES = {
 }
 
 
-def _random_problem(est, seed: int) -> None:
+def _random_problem(est, seed: int, wide: bool = False) -> None:
     s = est.solver
     rng = np.random.default_rng(seed)
     s.discard_pending()
+    if wide:  # no bound binds: the Riccati step itself is compared, not its fallback
+        if s.u.size:
+            s.lbu, s.ubu = np.full(s.lbu.shape, -1e6), np.full(s.ubu.shape, 1e6)
+        s.lbx0, s.ubx0 = np.full(s.lbx0.shape, -1e6), np.full(s.ubx0.shape, 1e6)
     s.x = rng.normal(scale=0.3, size=s.x.shape)
     s.x[:, 6:] = rng.uniform(0.8, 2.5)
     if s.u.size:
@@ -45,8 +49,8 @@ def _random_problem(est, seed: int) -> None:
                                np.abs(rng.normal(size=s.x.shape[1])) + 0.1])
 
 
-def _step(est, seed: int, method: str, x0=None):
-    _random_problem(est, seed)
+def _step(est, seed: int, method: str, x0=None, wide: bool = False):
+    _random_problem(est, seed, wide)
     s = est.solver
     k = s.kernel
     if method == "riccati":
@@ -70,9 +74,9 @@ def test_riccati_step_equals_condensed(name, seed):
     if isinstance(a, NMPC):
         x0 = np.concatenate([np.random.default_rng(seed + 10).normal(scale=0.3, size=6),
                              np.full(a.nz - 6, 1.7)])
-    used, xa, ua, cond_after = _step(a, seed, "riccati", x0)
-    assert used == "riccati"
-    _, xb, ub, _ = _step(b, seed, "condensed", x0)
+    used, xa, ua, cond_after = _step(a, seed, "riccati", x0, wide=True)
+    assert used == "riccati" and not cond_after  # prepared and solved by the Riccati recursion
+    _, xb, ub, _ = _step(b, seed, "condensed", x0, wide=True)
     scale = max(1.0, np.abs(xb).max())
     np.testing.assert_allclose(xa, xb, rtol=0, atol=1e-9 * scale)
     np.testing.assert_allclose(ua, ub, rtol=0, atol=1e-9 * max(1.0, np.abs(ub).max(initial=0.0)))

@@ -119,7 +119,7 @@ def test_feedback_on_new_initial_state_is_first_order_exact():
 
 
 @pytest.mark.parametrize("kw", [dict(weights="tuned"), dict(weights="paper"),
-                                dict(weights="tuned", area=(-1.0, 7.0, -3.5, 0.6), speed_limits=(0.5, 0.3, 0.5))])
+                                dict(weights="tuned", area=(3.3, 7.0, -3.5, 0.2), speed_limits=(0.1, 0.1, 0.5))])
 def test_converged_cost_has_every_term_of_ipopts_objective(kw):
     """cost() at the converged iterate equals IPOPT's objective: stages, terminal, the
     input-rate term of the tuned weights and the soft-bound penalty."""
@@ -131,6 +131,9 @@ def test_converged_cost_has_every_term_of_ipopts_objective(kw):
     res = s.solve(x0=z0, max_iter=300, tol=1e-12)
     assert res.converged and res.iterations >= 2
     assert s.cost() == pytest.approx(stats["f"], rel=1e-7)
+    if s.ocp.soft_idx:  # the soft bounds are violated at the optimum: the penalty counts
+        xs = s.x[1:, list(s.ocp.soft_idx)]
+        assert np.maximum(s.lbx - xs, xs - s.ubx).max() > 1e-3
 
 
 def test_solve_reports_when_it_did_not_converge():

@@ -1,4 +1,4 @@
-"""Faults on the wire, each over a real ``roboat node`` process (DESIGN.md section 13).
+"""Faults on the wire, each over a real ``roboat node`` process (docs/runtime.md).
 
 The boat (tests/runtime_helpers.Boat) runs the truth plant in the test process and drives
 the node on a /clock it publishes, one controller period at a time.

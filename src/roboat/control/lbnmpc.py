@@ -21,21 +21,25 @@ import numpy as np
 from ..model.dynamics import ParameterSet
 from ..model.platform import Platform
 from ..model.reference import Reference
-from ..ocp.build import KernelUnavailable, warn_fallback
+from ..ocp.build import KernelUnavailable
 from . import rules
 from .allocation import Allocator, reachable_tau_box
 from .clock import STAMP_TOLERANCE, is_planned_sample
 from .command import Command
 from .fdi import ThrusterMonitor
 from .mhe import NMHE, PAPER_SIGMA
-from .native_sample import DONE, PY_ESTIMATE, PY_START, PY_TAU, NativeSample
+from .native_sample import DONE, PY_ESTIMATE, PY_START, PY_TAU, SAMPLE_COUNTERS, NativeSample
 from .nmpc import NMPC, Weights
 from .rules import FLOAT
 
 __all__ = ["LBNMPC", "DEFAULT_PROCESS_NOISE"]
 
-_HAVE_SENT, _FAILURES, _NATIVE, _PYTHON = range(4)  # native_sample.SAMPLE_COUNTERS
+_HAVE_SENT, _FAILURES, _NATIVE, _PYTHON = (SAMPLE_COUNTERS.index(n) for n in (
+    "have_sent", "solver_failures", "native_samples", "python_samples"))
+_VBOUND = rules.GateSettings._fields.index("velocity_bound")
+_PLANNED, _REGRID, _NEW_PLAN = range(3)
 _UNPLANNED_WARN = 3  # consecutive samples off the plan's clock before saying so
+_CLOCK_GAIN = 0.05   # how fast the plan's clock follows the mean stamp offset (per sample)
 
 
 def _auto_tau_max(platform: Platform) -> np.ndarray:
@@ -61,6 +65,16 @@ DEFAULT_PROCESS_NOISE = (0.0, 0.0, 0.0, 0.02, 0.02, 0.02)
 one alpha cannot make exact (multi-hull platforms) fit the data without biasing the state
 estimate. Measured (4 shapes x 2 seeds, one lap): noise on the velocities alone gives the
 same accuracy as adding 0.005 on the pose (0.0341 vs 0.0340 m) with a 3x smaller NMHE QP."""
+
+
+def _as_time(t: object) -> float:
+    """A sample's time stamp as a finite float (else a clear error)."""
+    if type(t) is float and math.isfinite(t):
+        return t
+    if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(float(t)):
+        raise ValueError(f"the sample time t must be a finite number of seconds (got {t!r:.40})")
+    return float(t)
 
 
 def _as_measurement(y: object) -> np.ndarray:
@@ -258,6 +272,9 @@ class LBNMPC:
         self._k = 0             # the next planned sample
         self._k_fed = 0         # the last sample fed back
         self._advance = False   # whether that sample was the planned one
+        self._skipped = 0       # samples skipped before this one (on the plan's clock)
+        self._restart_params: np.ndarray | None = None  # learned parameters kept over a restart
+        self._prepared_next = False  # prepare() done since the last feedback
         self._reference_changed = False
         self._unplanned_run = 0
         self._warned_unplanned = False
@@ -274,8 +291,10 @@ class LBNMPC:
                         w_meas=self.mhe.w_meas, gate_counters=self.mhe.counters,
                         q_run=self.mpc.q_run, tau_sent=self._tau_sent, counters=self.counters,
                         allocator=self._allocator)
-                except KernelUnavailable as exc:
-                    warn_fallback(f"native LB-NMPC sample unavailable ({exc})")
+                except KernelUnavailable as exc:  # the kernels stay native; the sample runs in Python
+                    warnings.warn(f"roboat: the native LB-NMPC sample is unavailable ({exc}); samples "
+                                  "run in Python on the compiled kernels (slower, same results)",
+                                  RuntimeWarning, stacklevel=2)
 
 
     # ------------------------------------------------------------------ state
@@ -375,19 +394,18 @@ class LBNMPC:
         :meth:`feedback` reports the preparation done before it.
         """
         t0 = time.perf_counter()
-        y = _as_measurement(y)
+        t, y = _as_time(t), _as_measurement(y)
         fast = self._fast
-        on_plan = self._started and self._on_plan(t)
-        if fast is not None and on_plan and self._filt_gain == 1.0 and not self._reference_changed:
+        kind, ts = self._classify(t)
+        if fast is not None and kind == _PLANNED and self._filt_gain == 1.0 and not self._reference_changed:
             # the common case as one native call: feedback and the preparation after it
-            ts = self._plan_time(self._k)
             fast.xref_last[:] = self._ref_end(self._plan_time(self._k + 1 + self.mpc.N))
             stage = fast.step(y)
             if stage == DONE:
                 return self._native_step_command(ts, t0)
             cmd = self._feedback_from(stage, ts, y, t0)
         else:
-            cmd = self._feedback(t, y, t0, on_plan)
+            cmd = self._feedback(kind, ts, y, t0)
         self.prepare()
         m_pr, c_pr, pr = self._prep_times
         tm = cmd.timing
@@ -402,51 +420,97 @@ class LBNMPC:
         Parameters
         ----------
         t : float
-            The measurement's time stamp (s). A stamp within
+            The measurement's time stamp (s), on the reference's time axis. A stamp within
             :data:`~roboat.control.clock.STAMP_TOLERANCE` ``* dt`` of the planned sample
-            time is that sample (the estimator treats the offset as noise); a larger gap
-            re-plans the horizon from ``t``.
+            time is that sample (the estimator treats the offset as noise, and the plan's
+            clock follows the mean offset slowly); a stamp on the plan's clock a whole number
+            of samples later (samples were skipped) re-plans the horizon there; anything
+            else (the first sample, a clock that jumped) starts a new plan at ``t``.
         y : array_like
             ``[E, N, psi, r]`` (no thrust echo: the estimator uses the commanded tau) or
             ``[E, N, psi, r, tau_u, tau_v, tau_r]`` with the generalised force applied over
             the previous sample (eq. 10c; a difference from the commanded one is a fault
             the estimator and the thruster monitor use). Heading wrapped or not; a missing
-            channel is NaN.
+            channel is NaN (the estimator predicts through it: see
+            :attr:`dropped_measurements`, :attr:`rejected_measurements`).
         """
         t0 = time.perf_counter()
-        return self._feedback(t, _as_measurement(y), t0)
+        t, y = _as_time(t), _as_measurement(y)
+        kind, ts = self._classify(t)
+        return self._feedback(kind, ts, y, t0)
 
-    def _feedback(self, t: float, y: np.ndarray, t0: float, on_plan: bool | None = None) -> Command:
+    def _feedback(self, kind: int, ts: float, y: np.ndarray, t0: float) -> Command:
         fast = self._fast
-        if on_plan is None:
-            on_plan = self._started and self._on_plan(t)
-        if on_plan:
-            ts = self._plan_time(self._k)
-            if fast is not None and self._filt_gain == 1.0:
-                stage = fast.feedback(y)
-                if stage == DONE:
-                    return self._native_command(ts, t0)
-                return self._feedback_from(stage, ts, y, t0)
-            return self._feedback_from(PY_START, ts, y, t0)
-        # the first sample (it starts the plan at t) or one off the plan's clock (re-plans)
-        planned = not self._started
-        self._anchor, self._k = float(t), 0
-        return self._feedback_from(PY_START, t, y, t0, planned=planned)
+        if kind == _PLANNED and fast is not None and self._filt_gain == 1.0:
+            stage = fast.feedback(y)
+            if stage == DONE:
+                return self._native_command(ts, t0)
+            return self._feedback_from(stage, ts, y, t0)
+        if kind == _REGRID:
+            self._replan(ts)
+        # the first sample (it starts the plan at ts), skipped samples or a new plan
+        return self._feedback_from(PY_START, ts, y, t0, planned=kind == _PLANNED or not self._started)
 
-    def _on_plan(self, t: float) -> bool:
-        """Whether a sample stamped ``t`` is the planned one (else say so once if it keeps
-        happening: every such sample re-plans the horizon and runs in Python)."""
-        if is_planned_sample(t, self._plan_time(self._k), self.dt):
+    def _replan(self, ts: float) -> None:
+        """A sample that is not the planned one: the estimator predicts through the samples
+        that were skipped (the last command held), and the NMPC's horizon is moved to
+        ``ts`` before its feedback."""
+        for _ in range(min(self._skipped, self.mhe.N)):
+            self.mhe.feedback(np.full(4, np.nan))
+            self.mhe.prepare(self._tau_sent)
+        self._skipped = 0
+        self.mpc.set_reference(self.reference.sample(ts, self.mpc.N, self.dt),
+                               psi_now=float(self.mpc.solver.x[0, 2]))
+        self.mpc.solver.prepare()
+
+    def _classify(self, t: float) -> tuple[int, float]:
+        """Which sample a stamp ``t`` is, and the time the sample is computed for.
+
+        ``_PLANNED``: within the tolerance of the planned sample (the plan's clock follows
+        the stamps' mean offset slowly); ``_REGRID``: the planned sample stamped beyond
+        the tolerance, or a later one on the same clock (samples were skipped): the horizon
+        is re-planned at the stamp and the clock kept; ``_NEW_PLAN``: the first sample, a
+        stamp before the plan or after more than a window of missing samples (the
+        estimator and the plan restart from this measurement, the learned parameters
+        kept)."""
+        if not self._started:
+            self._anchor, self._k, self._skipped = t, 0, 0
+            return _NEW_PLAN, t
+        dt = self.dt
+        j = round((t - self._anchor) / dt)
+        off = t - self._plan_time(j)
+        # the plan's clock follows the stamps' mean offset (a running mean at first): 0 for
+        # exact stamps
+        gain = max(_CLOCK_GAIN, 1.0 / (self._k + 2))
+        if j == self._k and abs(off) <= STAMP_TOLERANCE * dt:
             self._unplanned_run = 0
-            return True
+            self._anchor += gain * off
+            return _PLANNED, self._plan_time(j)
         self._unplanned_run += 1
         if self._unplanned_run >= _UNPLANNED_WARN and not self._warned_unplanned:
             self._warned_unplanned = True
-            warnings.warn(f"LBNMPC: {self._unplanned_run} samples in a row were not dt = {self.dt:g} s "
-                          f"after the previous one (within {STAMP_TOLERANCE:g} dt); each re-plans "
-                          "the horizon in Python (slower). Call step/feedback once per dt with the "
-                          "measurement's time stamp in seconds.", RuntimeWarning, stacklevel=3)
-        return False
+            warnings.warn(f"LBNMPC: {self._unplanned_run} samples in a row were not on the plan's "
+                          f"clock (dt = {self.dt:g} s, within {STAMP_TOLERANCE:g} dt); each re-plans in "
+                          "Python (slower). Call step/feedback once per dt with the measurement's time "
+                          "stamp in seconds.", RuntimeWarning, stacklevel=4)
+        if self._k <= j <= self._k + self.mhe.N:
+            self._skipped, self._k = j - self._k, j
+            self._anchor += gain * off
+            return _REGRID, t
+        self._restart_params = self.mhe.p_hat  # a restart that keeps what was learned
+        self._started = False
+        self._anchor, self._k, self._skipped = t, 0, 0
+        return _NEW_PLAN, t
+
+    def reset(self, keep_learned: bool = True) -> None:
+        """Forget the estimator's window and the plan: the next sample starts afresh from
+        its measurement (after an interruption of the data, say), with the learned
+        parameters kept (or ``alpha0`` with ``keep_learned=False``)."""
+        if self._started and keep_learned:
+            self._restart_params = self.mhe.p_hat
+        self._started = False
+        self.counters[_HAVE_SENT] = 0
+        self._f_prev = None
 
     def _feedback_from(self, stage: int, ts: float, y: np.ndarray, t0: float,
                        planned: bool = True) -> Command:
@@ -466,7 +530,7 @@ class LBNMPC:
         if stage <= PY_ESTIMATE:
             if not all(map(math.isfinite, x_hat.tolist() + p_hat.tolist())):
                 x_hat, p_hat = self._recover_estimator(y)
-            x_hat = np.array(rules.clip_velocity(x_hat.tolist(), rules.VELOCITY_BOUND, FLOAT))
+            x_hat = np.array(rules.clip_velocity(x_hat.tolist(), float(self.mhe.settings_array[_VBOUND]), FLOAT))
             tau = self._control(x_hat, p_hat)
             t2 = time.perf_counter()
             t_mpc = t2 - t1
@@ -484,6 +548,7 @@ class LBNMPC:
         self._f_prev = res.forces
         t3 = time.perf_counter()
         self._k_fed, self._advance = self._k, planned and not restarted
+        self._prepared_next = False
         return self._command(res.forces, tau, p_hat, x_hat, res.saturated,
                              (t_mhe, t_mpc, t3 - t2), t0, time.perf_counter())
 
@@ -505,7 +570,7 @@ class LBNMPC:
         z = fast.z_hat
         forces = fast.forces.copy()
         self._f_prev = forces
-        self._k_fed, self._advance = self._k, True
+        self._k_fed, self._advance, self._prepared_next = self._k, True, False
         tm = fast.times
         return self._command(forces, fast.tau.copy(), z[6:].copy(), z[:6].copy(), False,
                              (float(tm[0]), float(tm[1]), float(tm[2])), t0, time.perf_counter())
@@ -517,7 +582,7 @@ class LBNMPC:
             raise RuntimeError(f"RTI kernel failed in preparation (code {fast.prepare_code})")
         t1 = time.perf_counter()
         m_fb, c_fb, al, m_pr, c_pr = fast.times.tolist()
-        self._k_fed, self._advance = self._k, True
+        self._k_fed, self._advance, self._prepared_next = self._k, True, True
         self._k += 1
         self._prep_times = (m_pr, c_pr, m_pr + c_pr)
         z = fast.z_hat
@@ -566,14 +631,25 @@ class LBNMPC:
             tau = self.mpc.feedback(x_hat, self._p_ctrl)
         else:
             tau = self.mpc.feedback(x_hat, p_hat)
-        if self.mpc.solver.n_failures != fail_before or self.mhe.solver.info.ok is False:
-            # the QP failed: the shifted previous plan's first input is used
+        if rules.solver_failed(self.mhe.solver.info.ok, self.mpc.solver.n_failures == fail_before, FLOAT):
+            # a QP failed: the estimate, or the shifted previous plan's first input, is used
             self.counters[_FAILURES] += 1
         return tau
 
     def prepare(self) -> None:
-        """Shift both horizons and linearise them for the next sample."""
+        """Shift both horizons and linearise them for the next sample (once per sample: a
+        second call before the next feedback only takes in a new :attr:`reference`)."""
         t0 = time.perf_counter()
+        if not self._started:
+            return  # the first sample starts the plan itself
+        if self._prepared_next:
+            if self._reference_changed:
+                self.mpc.set_reference(self.reference.sample(self.planned_time, self.mpc.N, self.dt),
+                                       psi_now=float(self.mpc.solver.x[0, 2]))
+                self.mpc.solver.prepare()
+                self._reference_changed = False
+            return
+        self._prepared_next = True
         self._k = self._k_fed + 1
         t_next = self._plan_time(self._k)
         t_end = self._plan_time(self._k + self.mpc.N)
@@ -614,7 +690,7 @@ class LBNMPC:
         c = self._ref_cache
         if c is not None:
             idx = round((t - c[0]) / self.dt)
-            if 0 <= idx < c[1].shape[0] and abs(c[0] + idx * self.dt - t) <= 1e-6 * self.dt:
+            if 0 <= idx < c[1].shape[0] and abs(c[0] + idx * self.dt - t) <= 0.01 * self.dt:
                 return
         self._ref_cache = (t, self.reference.sample(t, 63, self.dt))
 
@@ -649,10 +725,11 @@ class LBNMPC:
             ym[:3] = self.reference.state(t)[:3]
         if not np.isfinite(ym[3]):
             ym[3] = 0.0
-        self.mhe.initialize(ym)
+        p0, self._restart_params = self._restart_params, None
+        self.mhe.initialize(ym, p0)
         xr = self.reference.sample(t, self.mpc.N, self.dt)
         x0 = np.array([ym[0], ym[1], ym[2], 0.0, 0.0, ym[3]])
-        self.mpc.initialize(x0, self.mhe.p_init, xr)
+        self.mpc.initialize(x0, self.mhe.p_init if p0 is None else p0, xr)
         self._anchor, self._k = float(t), 0
         self._reference_changed = False
         self._started = True

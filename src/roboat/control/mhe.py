@@ -25,7 +25,8 @@ from ..model.vessel import ROBOAT_HULL, Hull
 from ..ocp.problem import LsqOcp
 from ..ocp.rti import RtiSolver
 from . import rules
-from .rules import FLOAT, MHE_STAGE, GateSettings
+from .rules import (DROPPED, FLOAT, MHE_STAGE, MISSING_RUN, REJECTED, REJECTED_RUN, SAMPLES,
+                    TAU_CORRECTIONS, GateSettings)
 
 __all__ = ["NMHE", "PAPER_ARRIVAL_VAR", "PAPER_SIGMA"]
 
@@ -36,6 +37,7 @@ PAPER_ARRIVAL_VAR = (10.0, 10.0, 6.28, 1.0, 1.0, 10.0)
 parameter set)."""
 
 _NY = 4  # measured rows: E, N, psi, r
+_SET = GateSettings._fields
 
 
 class NMHE:
@@ -150,8 +152,8 @@ class NMHE:
     @property
     def gates(self) -> tuple[float, float, float]:
         """Innovation gates (position m, heading rad, yaw rate rad/s)."""
-        s = self.settings_array
-        return float(s[0]), float(s[1]), float(s[2])
+        s = self.settings
+        return float(s.position_gate), float(s.heading_gate), float(s.yaw_rate_gate)
 
     @gates.setter
     def gates(self, value: Sequence[float]) -> None:
@@ -161,28 +163,28 @@ class NMHE:
             g = ()
         if len(g) != 3 or not all(math.isfinite(v) and v > 0 for v in g):
             raise ValueError(f"outlier_gate, heading_gate and yaw_rate_gate must be 3 numbers > 0 (got {value!r})")
-        self.settings_array[:3] = g
+        self.settings_array[[_SET.index(n) for n in ("position_gate", "heading_gate", "yaw_rate_gate")]] = g
 
     @property
     def resync_after(self) -> int:
         """Consecutive rejections after which measurements are trusted again."""
-        return int(self.settings_array[3])
+        return int(self.settings.resync_after)
 
     @resync_after.setter
     def resync_after(self, value: int) -> None:
         if isinstance(value, bool) or not isinstance(value, (int, float, np.integer)) or int(value) != value or value < 1:
             raise ValueError(f"resync_after must be an integer >= 1 (got {value!r})")
-        self.settings_array[3] = int(value)
+        self.settings_array[_SET.index("resync_after")] = int(value)
 
     # ------------------------------------------------------------------ counters
     def _counter(i: int, doc: str):  # type: ignore[misc]
         return property(lambda self: int(self.counters[i]), doc=doc)
 
-    n_samples = _counter(0, "Samples fused so far.")
-    dropped_measurements = _counter(3, "Samples whose pose measurement was missing or rejected.")
-    rejected_measurements = _counter(4, "Measurements rejected as implausible by the gates.")
-    tau_corrections = _counter(5, "Intervals re-linearised with a measured force that differed "
-                                  "from the one sent.")
+    n_samples = _counter(SAMPLES, "Samples fused so far.")
+    dropped_measurements = _counter(DROPPED, "Samples whose pose measurement was missing or rejected.")
+    rejected_measurements = _counter(REJECTED, "Measurements rejected as implausible by the gates.")
+    tau_corrections = _counter(TAU_CORRECTIONS, "Intervals re-linearised with a measured force that "
+                                                "differed from the one sent.")
     del _counter
 
     # ------------------------------------------------------------------ model
@@ -238,7 +240,7 @@ class NMHE:
         s.p[:, MHE_STAGE.y] = rules.measurement(z0)
         s.p[-1, MHE_STAGE.w] = self.w_meas  # the newest sample is linearised as measured
         s.p0 = np.concatenate([z0, self.w_arrival])
-        self.counters[:3] = 0  # n_samples, rejected_run, missing_run
+        self.counters[[SAMPLES, REJECTED_RUN, MISSING_RUN]] = 0
         s.prepare()
 
     def feedback(self, y: np.ndarray, tau_measured: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -258,34 +260,33 @@ class NMHE:
         """
         s = self.solver
         c = self.counters
-        if tau_measured is not None and c[0]:
+        if tau_measured is not None and c[SAMPLES]:
             self._use_measured_tau(tau_measured)
         pred = rules.measurement(s.x[-1].tolist())
-        vals, ok, bad, c[1], c[2] = rules.gate([float(v) for v in y[:_NY]], pred, int(c[0]),
-                                               int(c[1]), int(c[2]), self.settings, FLOAT)
+        vals, ok, all_used, bad, c[REJECTED_RUN], c[MISSING_RUN] = rules.gate(
+            [float(v) for v in y[:_NY]], pred, int(c[SAMPLES]), int(c[REJECTED_RUN]),
+            int(c[MISSING_RUN]), self.settings, FLOAT)
         if bad:
-            c[4] += 1
+            c[REJECTED] += 1
         if not (ok[0] and ok[1] and ok[2]):
-            c[3] += 1
+            c[DROPPED] += 1
         pl = s.p[-1]  # the newest stage's data, written in place
         pl[:] = rules.mhe_measured_stage(pl.tolist(), vals, ok, pred, self.w_meas.tolist(), FLOAT)
         # The QP was prepared with every channel of the newest sample weighted: the
         # residual is then affine in the data and feedback is exact. A channel that did
         # not arrive (or was rejected) has its weight removed: re-linearise (rare path).
-        if not (ok[0] and ok[1] and ok[2] and ok[3]):
+        if not all_used:
             s.prepare()
         s.feedback(p_last=pl)
-        c[0] += 1
+        c[SAMPLES] += 1
         return self.x_hat, self.p_hat
 
     def _use_measured_tau(self, tau_measured: np.ndarray) -> None:
         s = self.solver
         N = self.N
         t_m = [float(v) for v in tau_measured[:3]]
-        if not all(math.isfinite(v) and abs(v) < 1e4 for v in t_m):
-            return
-        assumed = s.p[N - 1, MHE_STAGE.tau]
-        if max(abs(t_m[i] - assumed[i]) for i in range(3)) <= 1e-6 * (1.0 + max(abs(v) for v in t_m)):
+        as_assumed, usable = rules.applied_as_sent(s.p[N - 1, MHE_STAGE.tau].tolist(), t_m, FLOAT)
+        if as_assumed or not usable:
             return
         s.iterate()
         s.p[N - 1, MHE_STAGE.tau] = t_m
@@ -293,7 +294,7 @@ class NMHE:
         s.x[N] = z_pred
         s.p[N] = rules.mhe_new_stage(z_pred.tolist(), self.w_meas.tolist())
         s.prepare()
-        self.counters[5] += 1
+        self.counters[TAU_CORRECTIONS] += 1
 
     def prepare(self, tau_applied: np.ndarray) -> None:
         """Shift the window after ``tau_applied`` was sent, and linearise.

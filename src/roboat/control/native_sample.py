@@ -23,17 +23,20 @@ from pathlib import Path
 
 import numpy as np
 
-from ..ocp.build import KernelUnavailable, cached_library, load_library
+from ..ocp.build import KernelUnavailable, load_cached
 from ..ocp.cstruct import CStruct
-from ..ocp.kernel import NativeKernel, ocp_header
+from ..ocp.kernel import OCP_CONTEXT, NativeKernel, ocp_header
 from . import rules
 from .allocation import Allocator
 
 __all__ = ["NativeSample", "SAMPLE_STRUCT", "DONE", "PY_START", "PY_ESTIMATE", "PY_TAU",
-           "PY_ALLOC", "SAMPLE_COUNTERS"]
+           "PY_ALLOC", "SAMPLE_COUNTERS", "STAGES"]
 
-DONE, PY_START, PY_ESTIMATE, PY_TAU, PY_ALLOC = range(5)
-"""Where a native feedback stopped: forces ready, or the stage Python continues from."""
+STAGES = ("DONE", "PY_START", "PY_ESTIMATE", "PY_TAU", "PY_ALLOC")
+"""Where a native feedback stopped: forces ready; nothing done (Python runs the sample);
+the estimate is not finite; tau is not finite; the allocation needs the QP (Python
+continues from that stage)."""
+DONE, PY_START, PY_ESTIMATE, PY_TAU, PY_ALLOC = range(len(STAGES))
 SAMPLE_COUNTERS = ("have_sent", "solver_failures", "native_samples", "python_samples")
 """The controller's counters, in the order of its counter array."""
 
@@ -72,7 +75,9 @@ def _library(nz: int) -> tuple[ctypes.CDLL, int, int]:
     n_iw = max(int(f.sz_iw()) for f in funcs) + 8
     orchestrator = (Path(__file__).with_name("csrc") / "lbnmpc_step.c").read_text()
     np_max = max(rules.MHE_STAGE.n, rules.MPC_STAGE.n, nz, 8)
-    prelude = (ocp_header() + SAMPLE_STRUCT.c_definition()
+    consts = "".join(f"#define RB_{name} {i}\n" for i, name in enumerate(STAGES))
+    consts += "".join(f"#define RB_LB_{name.upper()} {i}\n" for i, name in enumerate(SAMPLE_COUNTERS))
+    prelude = (ocp_header() + SAMPLE_STRUCT.c_definition() + rules.c_constants() + consts
                + f"#define RB_NZ {nz}\n#define RB_NP_MAX {np_max}\n")
 
     def write(tmp: Path) -> Path:
@@ -81,11 +86,12 @@ def _library(nz: int) -> tuple[ctypes.CDLL, int, int]:
             cg.add(f)
         src = Path(cg.generate(str(tmp) + "/"))
         with open(src, "a") as fh:
-            fh.write("\n" + prelude + orchestrator + "\n" + SAMPLE_STRUCT.c_layout_function())
+            fh.write("\n" + prelude + orchestrator + "\n" + SAMPLE_STRUCT.c_layout_function()
+                     + OCP_CONTEXT.c_layout_function())
         return src
 
     key = "".join(f.serialize() for f in funcs) + prelude + orchestrator + ca.__version__
-    lib = load_library(cached_library("sample", key, write, timeout=300), (SAMPLE_STRUCT,))
+    lib = load_cached("sample", key, write, (SAMPLE_STRUCT, OCP_CONTEXT), timeout=300)
     try:
         for name in ("rb_lb_feedback", "rb_lb_prepare", "rb_lb_step"):
             fn = getattr(lib, name)
@@ -97,14 +103,15 @@ def _library(nz: int) -> tuple[ctypes.CDLL, int, int]:
     return _libs[nz]
 
 
-def _address(arr: np.ndarray, dtype: type, shape: tuple[int, ...], what: str) -> int:
-    """The address of ``arr`` after checking that C may read ``shape`` elements of ``dtype``
-    there (contiguous, aligned, the right size)."""
+def _address(arr: np.ndarray, dtype: type, shape: tuple[int, ...], what: str,
+             written: bool = False) -> int:
+    """The address of ``arr`` after checking that C may read (and, ``written``, write)
+    ``shape`` elements of ``dtype`` there (contiguous, aligned, the right size)."""
     if not isinstance(arr, np.ndarray) or arr.dtype != dtype or arr.shape != shape \
-            or not arr.flags.c_contiguous or not arr.flags.aligned:
+            or not arr.flags.c_contiguous or not arr.flags.aligned or (written and not arr.flags.writeable):
         got = f"{type(arr).__name__} {getattr(arr, 'dtype', '')} {getattr(arr, 'shape', '')}"
-        raise KernelUnavailable(f"native sample: {what} must be a contiguous {np.dtype(dtype)} "
-                                f"array of shape {shape} (got {got})")
+        raise KernelUnavailable(f"native sample: {what} must be a contiguous{' writable' if written else ''} "
+                                f"{np.dtype(dtype)} array of shape {shape} (got {got})")
     return arr.ctypes.data
 
 
@@ -156,10 +163,10 @@ class NativeSample:
         n_set = len(rules.GateSettings._fields)
         s.settings = _address(settings, np.float64, (n_set,), "settings")
         s.w_meas = _address(w_meas, np.float64, (4,), "w_meas")
-        s.counters = _address(gate_counters, np.int64, (len(rules.GATE_COUNTERS),), "gate_counters")
+        s.counters = _address(gate_counters, np.int64, (len(rules.GATE_COUNTERS),), "gate_counters", True)
         s.q_run = _address(q_run, np.float64, (6,), "q_run")
-        s.tau_sent = _address(tau_sent, np.float64, (3,), "tau_sent")
-        s.lb_counters = _address(counters, np.int64, (len(SAMPLE_COUNTERS),), "counters")
+        s.tau_sent = _address(tau_sent, np.float64, (3,), "tau_sent", True)
+        s.lb_counters = _address(counters, np.int64, (len(SAMPLE_COUNTERS),), "counters", True)
         self.z_hat = np.zeros(nz)
         self._rwork = np.zeros(n_w)
         self._iwork = np.zeros(n_iw, dtype=np.int64)

@@ -32,7 +32,7 @@ import numpy as np
 __all__ = ["FLOAT", "ARRAY", "SYM", "GateSettings", "GATE_COUNTERS", "MHE_STAGE", "MPC_STAGE",
            "measurement", "applied_as_sent", "gate", "mhe_measured_stage", "mhe_sent_stage",
            "mhe_new_stage", "clip", "clip_velocity", "allocate_pinv", "reproduces",
-           "mpc_new_terminal", "symbolic_rules", "VELOCITY_BOUND", "MEASUREMENT_RANGE",
+           "mpc_new_terminal", "solver_failed", "symbolic_rules", "c_constants", "VELOCITY_BOUND", "MEASUREMENT_RANGE",
            "APPLIED_TOLERANCE"]
 
 _TWO_PI = 2.0 * math.pi
@@ -173,6 +173,10 @@ class GateSettings(NamedTuple):
 
 GATE_COUNTERS = ("n_samples", "rejected_run", "missing_run", "dropped", "rejected", "tau_corrections")
 """The estimator's counters, in the order of its counter array."""
+SAMPLES, REJECTED_RUN, MISSING_RUN, DROPPED, REJECTED, TAU_CORRECTIONS = range(len(GATE_COUNTERS))
+"""Indices of :data:`GATE_COUNTERS`."""
+TAU_RANGE = 1e4
+"""N or N m: an echoed generalised force beyond this is not a measurement."""
 
 
 MHE_STAGE = SimpleNamespace(n=11, y=slice(0, 4), w=slice(4, 8), tau=slice(8, 11))
@@ -189,17 +193,19 @@ def measurement(z: Sequence[Any]) -> list[Any]:
 
 
 def applied_as_sent(sent: Sequence[Any], echo: Sequence[Any], ops: Any = FLOAT) -> tuple[Any, Any]:
-    """The input-stream check: was the generalised force applied over the last interval
-    (``echo``, eq. 10c) the one the last command achieved (``sent``)?
+    """The input-stream check: was the generalised force applied over an interval (``echo``,
+    eq. 10c) the one assumed for it (``sent``)?
 
-    Returns ``(as_sent, echo_usable)``; the second is False for a non-finite or absurd echo
-    (then nothing can be learned from it)."""
+    Returns ``(as_sent, echo_usable)``; the second is False for a non-finite echo or one
+    beyond :data:`TAU_RANGE` (then nothing can be learned from it)."""
     g2, n2 = 0.0, 1.0
+    usable = 1
     for i in range(3):
         d = sent[i] - echo[i]
         g2 = g2 + ops.if_else(ops.fabs(d) < _HUGE, d * d, math.inf)
         n2 = n2 + sent[i] * sent[i]
-    return g2 <= APPLIED_TOLERANCE * n2, g2 < math.inf
+        usable = ops.and_(usable, ops.fabs(echo[i]) < TAU_RANGE)
+    return g2 <= APPLIED_TOLERANCE * n2, usable
 
 
 def gate(y: Sequence[Any], pred: Sequence[Any], n_samples: Any, rejected_run: Any,
@@ -214,9 +220,10 @@ def gate(y: Sequence[Any], pred: Sequence[Any], n_samples: Any, rejected_run: An
     within ``heading_gate`` and the yaw rate within ``yaw_rate_gate``. The heading is
     unwrapped onto the prediction's branch.
 
-    Returns ``(vals, ok, bad, rejected_run, missing_run)``: the values (heading unwrapped),
-    one use flag per channel, whether a gate rejected something, and the counters after
-    this sample.
+    Returns ``(vals, ok, all_used, bad, rejected_run, missing_run)``: the values (heading
+    unwrapped), one use flag per channel, whether every channel is used (then the data enter
+    the prepared QP exactly; else the estimator's stage must be re-linearised), whether a
+    gate rejected something, and the counters after this sample.
     """
     rng = (s.range_E, s.range_N, s.range_psi, s.range_r)
     ok = [ops.fabs(y[i]) <= rng[i] for i in range(4)]
@@ -234,7 +241,13 @@ def gate(y: Sequence[Any], pred: Sequence[Any], n_samples: Any, rejected_run: An
     bad = ops.or_(pos_bad, head_bad, rate_bad)
     rejected = ops.if_else(ops.and_(active, bad), rejected_run + 1, 0)
     missing = ops.if_else(ops.and_(ok[0], ok[1]), 0, missing_run + 1)
-    return vals, ok, bad, rejected, missing
+    return vals, ok, ops.and_(*ok), bad, rejected, missing
+
+
+def solver_failed(estimator_ok: Any, controller_ok: Any, ops: Any = FLOAT) -> Any:
+    """A sample counts as a solver failure when either QP failed (the estimate or the
+    shifted previous plan was kept)."""
+    return ops.not_(ops.and_(estimator_ok, controller_ok))
 
 
 def mhe_measured_stage(p: Sequence[Any], vals: Sequence[Any], ok: Sequence[Any],
@@ -320,6 +333,14 @@ def mpc_new_terminal(p_prev: Sequence[Any], p_last: Sequence[Any], xref_last: Se
 
 
 # --------------------------------------------------------------------------- native form
+def c_constants() -> str:
+    """C definitions of the indices shared with the native sample (counters, settings),
+    generated from their one declaration here."""
+    lines = [f"#define RB_GATE_{n.upper()} {i}" for i, n in enumerate(GATE_COUNTERS)]
+    lines += [f"#define RB_SET_{n.upper()} {i}" for i, n in enumerate(GateSettings._fields)]
+    return "\n".join(lines) + "\n"
+
+
 def symbolic_rules(nz: int) -> list[Any]:
     """The rules as CasADi functions (dense inputs and outputs) for an estimator state of
     ``nz`` entries: what the native sample is generated from. Names ``rb_r_<rule>``."""
@@ -340,9 +361,12 @@ def symbolic_rules(nz: int) -> list[Any]:
     f.append(ca.Function("rb_r_applied", [sent, echo], [vec([a, u])]))
 
     y, z, ctr, st = sym("y", 4), sym("z", nz), sym("ctr", 3), sym("settings", len(GateSettings._fields))
-    vals, ok, bad, rej, miss = gate(el(y), measurement(el(z)), ctr[0], ctr[1], ctr[2],
-                                    GateSettings(*el(st)), SYM)
-    f.append(ca.Function("rb_r_gate", [y, z, ctr, st], [vec(vals), vec(ok), vec([bad, rej, miss])]))
+    vals, ok, all_used, bad, rej, miss = gate(el(y), measurement(el(z)), ctr[0], ctr[1], ctr[2],
+                                              GateSettings(*el(st)), SYM)
+    f.append(ca.Function("rb_r_gate", [y, z, ctr, st],
+                         [vec(vals), vec(ok), vec([all_used, bad, rej, miss])]))
+    oks = sym("oks", 2)
+    f.append(ca.Function("rb_r_failed", [oks], [vec([solver_failed(oks[0], oks[1], SYM)])]))
 
     p, w = sym("p", MHE_STAGE.n), sym("w", 4)
     vals_s, ok_s = sym("vals", 4), sym("ok", 4)

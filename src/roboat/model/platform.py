@@ -73,8 +73,8 @@ def _as_ids(ids: Iterable[object] | None, n: int) -> tuple[int, ...]:
         raise PlatformError(f"hull_ids must be a list of integers >= 0 (got {ids!r})") from None
     out = []
     for v in items:
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
-            raise PlatformError(f"hull_ids must be integers >= 0 (got {v!r} in {items!r})")
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v < 2**31:
+            raise PlatformError(f"hull_ids must be integers in [0, 2^31) (got {v!r} in {items!r})")
         out.append(int(v))
     if len(out) != n:
         raise PlatformError(f"hull_ids must give one id per cell: {n} cells, {len(out)} ids")
@@ -132,6 +132,8 @@ class Platform:
                  hull_ids: Iterable[object] | None = None):
         if isinstance(cells, (str, bytes)):
             raise PlatformError(f"cells must be a list of (i, j) pairs (got the string {cells!r})")
+        if not isinstance(hull, Hull):
+            raise PlatformError(f"hull must be a roboat Hull (got {type(hull).__name__} {hull!r:.40})")
         parsed = [_as_cell(c, k) for k, c in enumerate(cells)]
         ids = _as_ids(hull_ids, len(parsed))
         if not parsed:

@@ -31,8 +31,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 __all__ = ["KernelUnavailable", "cache_dir", "compiler", "native_target", "host_signature",
-           "cached_library", "load_library", "warn_fallback", "CacheEntry", "cache_entries",
-           "clear_cache", "native_available"]
+           "cached_library", "load_library", "load_cached", "warn_fallback", "CacheEntry",
+           "cache_entries", "clear_cache", "native_available"]
 
 FLAGS = ("-O3", "-funroll-loops", "-fopenmp-simd", "-fPIC", "-shared")
 """Compiler flags of every library (measured fastest here)."""
@@ -170,6 +170,39 @@ def _write_sidecar(so: Path, meta: dict) -> None:
         pass
 
 
+_noted: list[bool] = []
+
+
+def _note_build(d: Path) -> None:
+    """Say once per process that native code is being compiled (seconds, first use only)."""
+    if not _noted:
+        _noted.append(True)
+        print(f"roboat: compiling native code for this CPU (first use of a configuration: a few "
+              f"seconds; cached in {d})", file=sys.stderr, flush=True)
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _intact(so: Path) -> bool:
+    """Whether a cached library is the file that was built (a truncated or overwritten
+    binary would crash the process inside ``dlopen``)."""
+    meta = _read_sidecar(so)
+    try:
+        return meta.get("size") == so.stat().st_size and meta.get("sha256") == _digest(so)
+    except OSError:
+        return False
+
+
+def _evict(so: Path) -> None:
+    for f in (so, _sidecar(so)):
+        try:
+            f.unlink()
+        except OSError:
+            pass
+
+
 def cached_library(tag: str, key_text: str, write_source: Callable[[Path], Path],
                    timeout: float = 900.0) -> Path:
     """The library for ``key_text`` (the full source and its settings): from the cache when
@@ -188,24 +221,27 @@ def cached_library(tag: str, key_text: str, write_source: Callable[[Path], Path]
     # 1. a library already known to run on this host (no compiler needed)
     for so in sorted(d.glob(f"roboat_{tag}_{content}_*.so"), key=lambda p: "_portable" in p.name):
         if host in _read_sidecar(so).get("hosts", ()):
-            return so
+            if _intact(so):
+                return so
+            _evict(so)  # damaged: rebuilt below if a compiler is here
     cc = compiler()
     if cc is None:
-        raise KernelUnavailable("no C compiler found (and no library in the kernel cache was "
-                                "built for this CPU)")
+        raise KernelUnavailable(f"no C compiler found, and the kernel cache has no {tag} library "
+                                "of this configuration built for this CPU")
     errors = []
     for flags, target in ((FLAGS + NATIVE, native_target(cc) + "|" + _compiler_id(cc)),
                           (FLAGS, "portable|" + sys.platform + "|" + platform.machine())):
         tkey = "portable" if flags == FLAGS else hashlib.sha256(target.encode()).hexdigest()[:12]
         so = d / f"roboat_{tag}_{content}_{tkey}.so"
         meta = _read_sidecar(so)
-        if so.exists() and meta.get("target") == target:
+        if so.exists() and meta.get("target") == target and _intact(so):
             # built elsewhere for the same resolved target: safe here too
             meta["hosts"] = sorted(set(meta.get("hosts", [])) | {host})
             _write_sidecar(so, meta)
             return so
         try:
             d.mkdir(parents=True, exist_ok=True)
+            _note_build(d)
             with tempfile.TemporaryDirectory(dir=d) as tmp:
                 src = write_source(Path(tmp))
                 out = Path(tmp) / so.name
@@ -214,7 +250,8 @@ def cached_library(tag: str, key_text: str, write_source: Callable[[Path], Path]
                 os.replace(out, so)  # atomic: concurrent builders never see half a file
             _write_sidecar(so, {"tag": tag, "target": target, "hosts": [host],
                                 "compiler": _compiler_id(cc), "roboat": __version__,
-                                "built": time.strftime("%Y-%m-%dT%H:%M:%S")})
+                                "built": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                                "size": so.stat().st_size, "sha256": _digest(so)})
             global builds
             builds += 1
             return so
@@ -238,6 +275,20 @@ def load_library(path: Path, structs: tuple = ()) -> ctypes.CDLL:  # noqa: ANN00
     return lib
 
 
+def load_cached(tag: str, key_text: str, write_source: Callable[[Path], Path],
+                structs: tuple = (), timeout: float = 900.0) -> ctypes.CDLL:  # noqa: ANN001
+    """:func:`cached_library` then :func:`load_library`; a cached library that does not load
+    or does not have the expected layout is removed and built again once."""
+    path = cached_library(tag, key_text, write_source, timeout)
+    try:
+        return load_library(path, structs)
+    except KernelUnavailable:
+        if compiler() is None:
+            raise
+        _evict(path)
+        return load_library(cached_library(tag, key_text, write_source, timeout), structs)
+
+
 _probe: list[bool] = []
 
 
@@ -250,8 +301,7 @@ def native_available() -> bool:
             return src
 
         try:
-            lib = load_library(cached_library("probe", "int roboat_probe(void) { return 42; }", write,
-                                              timeout=120))
+            lib = load_cached("probe", "int roboat_probe(void) { return 42; }", write, timeout=120)
             _probe.append(int(lib.roboat_probe()) == 42)
         except KernelUnavailable:
             _probe.append(False)
@@ -296,17 +346,26 @@ def clear_cache(older_than_days: float | None = None) -> tuple[int, int]:
     d = cache_dir()
     now = time.time()
     n = freed = 0
-    for f in list(d.glob("roboat_*.so")) + list(d.glob("roboat_*.so.json")) + list(d.glob("tmp*")):
+    for so in d.glob("roboat_*.so"):
         try:
-            st = f.stat()
+            st = so.stat()
             if older_than_days is not None and now - st.st_mtime < older_than_days * 86400:
                 continue
-            if f.is_dir():
-                shutil.rmtree(f, ignore_errors=True)
-            else:
-                f.unlink()
+            for f in (so, _sidecar(so)):  # a library and its sidecar go together
+                if f.exists():
+                    freed += f.stat().st_size
+                    f.unlink()
+                    n += 1
+        except OSError:
+            continue
+    for f in list(d.glob("roboat_*.so.json")) + list(d.glob("tmp*")):
+        try:  # orphaned sidecars; build folders of crashed builds (not of running ones)
+            if f.suffix == ".json" and f.with_suffix("").exists():
+                continue
+            if now - f.stat().st_mtime < 3600:
+                continue
+            shutil.rmtree(f, ignore_errors=True) if f.is_dir() else f.unlink()
             n += 1
-            freed += st.st_size
         except OSError:
             continue
     return n, freed

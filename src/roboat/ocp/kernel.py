@@ -19,7 +19,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .build import KernelUnavailable, cached_library, load_library
+from .build import KernelUnavailable, load_cached
 from .cstruct import CStruct
 
 __all__ = ["NativeKernel", "OCP_CONTEXT", "CSRC", "ocp_header"]
@@ -29,7 +29,7 @@ _KERNEL_PARTS = ("rti_kernel.c", "rti_qp.c", "rti_riccati.c", "rti_phases.c")  #
 
 _BUFFERS = ("X", "U", "P", "P0", "UP", "Wdu", "H", "g", "JNG", "rN", "G", "gx", "work", "Hd",
             "gd", "Fx", "JNTd", "lbx0", "ubx0", "lbu", "ubu", "lb", "ub", "act", "Lpre", "frpre",
-            "nfpre", "dx0", "dw", "dxN", "fwork", "iwork", "xlast", "zero_u", "rwork")
+            "nfpre", "x0", "dx0", "dw", "dxN", "fwork", "iwork", "xlast", "zero_u", "rwork")
 _INT_BUFFERS = ("act", "frpre", "nfpre", "iwork")
 
 OCP_CONTEXT = CStruct("rb_ocp", [
@@ -53,7 +53,7 @@ def ocp_header() -> str:
               "typedef int (*rb_ocp_fn)(rb_ocp* o, int a, int b);\n#endif\n")
 
 
-def _build(functions: list[ca.Function], has_init: bool, tag: str, dims: tuple[int, ...]) -> Path:
+def _build(functions: list[ca.Function], has_init: bool, tag: str, dims: tuple[int, ...]) -> ctypes.CDLL:
     kernel_src = "\n".join((CSRC / f).read_text() for f in _KERNEL_PARTS).replace(
         "/* RB_OCP_H_TEXT */", ocp_header())
     defines = "".join(f"#define RB_D{i} {int(v)}\n" for i, v in enumerate(dims))
@@ -71,7 +71,7 @@ def _build(functions: list[ca.Function], has_init: bool, tag: str, dims: tuple[i
         return src
 
     key_text = "".join(f.serialize() for f in functions) + kernel_src + defines + ca.__version__
-    return cached_library(tag, key_text, write)
+    return load_cached(tag, key_text, write, (OCP_CONTEXT,))
 
 
 def _check(a: np.ndarray, shape: tuple[int, ...], what: str) -> np.ndarray:
@@ -117,8 +117,8 @@ class NativeKernel:
                  dims: tuple[int, ...], du_weight: np.ndarray | None, tag: str,
                  riccati: bool = True):
         funcs = [stage, term] + ([init] if init is not None else [])
-        self.path = _build(funcs, init is not None, tag, tuple(int(v) for v in dims))
-        lib = load_library(self.path, (OCP_CONTEXT,))
+        lib = _build(funcs, init is not None, tag, tuple(int(v) for v in dims))
+        self.path = Path(lib._name)
         self.lib = lib
         """The loaded library (its entry points are documented in ``csrc/``)."""
         self._dims = np.asarray(dims, dtype=np.int64)
@@ -155,6 +155,8 @@ class NativeKernel:
         self.UP = np.zeros(max(nu, 1))
         self.lb = np.zeros(nw)
         self.ub = np.zeros(nw)
+        self.x0 = np.zeros(nx)
+        """The initial state of a fixed-x0 problem (feedback computes ``dx0 = x0 - X[0]``)."""
         self.dx0 = np.zeros(nx)
         # outputs
         self.H = np.zeros((ncol, ncol))
@@ -195,7 +197,7 @@ class NativeKernel:
                   "gd": self.gd, "Fx": self.Fx, "JNTd": self.JNTd, "lbx0": self.lbx0,
                   "ubx0": self.ubx0, "lbu": self.lbu, "ubu": self.ubu, "lb": self.lb,
                   "ub": self.ub, "act": self.act, "Lpre": self._Lpre, "frpre": self._frpre,
-                  "nfpre": self._nfpre, "dx0": self.dx0, "dw": self.dw, "dxN": self.dxN,
+                  "nfpre": self._nfpre, "x0": self.x0, "dx0": self.dx0, "dw": self.dw, "dxN": self.dxN,
                   "fwork": self._fwork, "iwork": self._iwork, "xlast": self._xlast,
                   "zero_u": self._zero_u, "rwork": self._rwork}
         for name, arr in arrays.items():
@@ -239,7 +241,7 @@ class NativeKernel:
         return self.ctx.method == 0
 
     def feedback(self, fixed_x0: bool, use_term: bool) -> int:
-        """Feedback on the prepared QP (with :attr:`dx0` when ``fixed_x0``; ``use_term``:
+        """Feedback on the prepared QP (from the initial state :attr:`x0` when ``fixed_x0``; ``use_term``:
         the terminal residual re-evaluated with the newest data): ``u_0`` and ``x_N`` of
         the iterate are updated, the rest waits for the next shift. Returns the QP status
         (>= 1 iterations, < 0 failure; a failure is counted in :attr:`ctx`)."""

@@ -562,7 +562,7 @@ class NativeRtiSolver(RtiSolver):
             x0 = np.asarray(x0, dtype=float)
             if x0.shape != (ocp.nx,):
                 raise ValueError(f"{ocp.name}: x0 must have shape ({ocp.nx},) (got {x0.shape})")
-            np.subtract(x0, self._x[0], out=k.dx0)
+            k.x0[:] = x0
         if p_last is not None and not np.shares_memory(p_last, self._p):
             self.p[ocp.N] = p_last
         # u_0 and x_N updated at once, the rest pending until the next shift; a failure

@@ -17,16 +17,9 @@
 #include <string.h>
 #include <time.h>
 
-enum {
-  RB_DONE = 0,        /* forces ready */
-  RB_PY_START = 1,    /* nothing done: Python runs the whole sample */
-  RB_PY_ESTIMATE = 2, /* estimator done, its estimate not finite: Python from there */
-  RB_PY_TAU = 3,      /* controller done, tau not finite: Python from there */
-  RB_PY_ALLOC = 4     /* tau ready, allocation needs the QP: Python from there */
-};
-/* the estimator's counters (rules.GATE_COUNTERS) and the controller's */
-enum { C_SAMPLES = 0, C_REJECTED_RUN = 1, C_MISSING_RUN = 2 };
-enum { L_HAVE_SENT = 0, L_SOLVER_FAILURES = 1, L_NATIVE = 2 };
+/* the indices of the estimator's counters (RB_GATE_*), its settings (RB_SET_*), the
+ * controller's counters (RB_LB_*) and the hand-back codes (RB_DONE, RB_PY_*) are generated
+ * from their declarations in rules.py and native_sample.py */
 
 static double rb_now(void) {
   struct timespec ts;
@@ -48,30 +41,32 @@ int rb_lb_feedback(rb_lb* s) {
   double t0 = rb_now(), t1, t2, t3;
   if (!e->prepared || !c->prepared || e->pending || c->pending) return RB_PY_START;
   /* 1. the input stream: was the force we sent the force applied? */
-  if (s->ny >= 7 && s->lb_counters[L_HAVE_SENT]) {
+  if (s->ny >= 7 && s->lb_counters[RB_LB_HAVE_SENT]) {
     const double* arg[2] = {s->tau_sent, s->y + 4};
     double* res[1] = {out};
     if (RB_RULE(rb_r_applied, s, arg, res) || !(out[0] != 0.0)) return RB_PY_START;
   }
   /* 2. NMHE: every channel used (plausible and within its gate), else Python */
   {
-    double ctr[3], vals[4], ok[4], flags[3];
+    double ctr[3], vals[4], ok[4], flags[4]; /* flags: all used, rejected, rejected run, missing run */
     const double* arg[4] = {s->y, zN, ctr, s->settings};
     double* res[3] = {vals, ok, flags};
-    for (i = 0; i < 3; ++i) ctr[i] = (double)s->counters[i];
+    ctr[0] = (double)s->counters[RB_GATE_N_SAMPLES];
+    ctr[1] = (double)s->counters[RB_GATE_REJECTED_RUN];
+    ctr[2] = (double)s->counters[RB_GATE_MISSING_RUN];
     if (RB_RULE(rb_r_gate, s, arg, res)) return RB_PY_START;
-    if (!(ok[0] != 0.0 && ok[1] != 0.0 && ok[2] != 0.0 && ok[3] != 0.0)) return RB_PY_START;
+    if (!(flags[0] != 0.0)) return RB_PY_START;
     {
       const double* a2[5] = {pN, vals, ok, zN, s->w_meas};
       double* r2[1] = {out};
       if (RB_RULE(rb_r_mhe_measured, s, a2, r2)) return RB_PY_START;
       memcpy(pN, out, sizeof(double) * npe);
     }
-    s->counters[C_REJECTED_RUN] = (long long)flags[1];
-    s->counters[C_MISSING_RUN] = (long long)flags[2];
+    s->counters[RB_GATE_REJECTED_RUN] = (long long)flags[2];
+    s->counters[RB_GATE_MISSING_RUN] = (long long)flags[3];
   }
   s->mhe_failed = s->mhe_feedback(e, 0, 1) < 1;
-  s->counters[C_SAMPLES] += 1;
+  s->counters[RB_GATE_N_SAMPLES] += 1;
   for (i = 0; i < nz; ++i) s->z_hat[i] = zN[i];
   t1 = rb_now();
   s->times[0] = t1 - t0;
@@ -85,7 +80,7 @@ int rb_lb_feedback(rb_lb* s) {
     memcpy(s->z_hat, zc, sizeof(double) * nz);
   }
   /* 3. NMPC from the estimate */
-  for (i = 0; i < c->nx; ++i) c->dx0[i] = s->z_hat[i] - c->X[i];
+  memcpy(c->x0, s->z_hat, sizeof(double) * c->nx);
   s->mpc_failed = s->mpc_feedback(c, 1, 0) < 1;
   if (s->mpc_failed) { /* the shifted previous plan, inside the bounds */
     const double* arg[3] = {c->U, c->lbu, c->ubu};
@@ -93,7 +88,13 @@ int rb_lb_feedback(rb_lb* s) {
     if (RB_RULE(rb_r_clip3, s, arg, res)) return RB_PY_TAU;
     for (i = 0; i < 3; ++i) c->U[i] = out[i];
   }
-  if (s->mpc_failed || s->mhe_failed) s->lb_counters[L_SOLVER_FAILURES] += 1;
+  {
+    double oks[2] = {!s->mhe_failed, !s->mpc_failed}, failed;
+    const double* arg[1] = {oks};
+    double* res[1] = {&failed};
+    if (RB_RULE(rb_r_failed, s, arg, res)) return RB_PY_TAU;
+    if (failed != 0.0) s->lb_counters[RB_LB_SOLVER_FAILURES] += 1;
+  }
   for (i = 0; i < 3; ++i) s->tau[i] = c->U[i];
   t2 = rb_now();
   s->times[1] = t2 - t1;
@@ -122,11 +123,11 @@ int rb_lb_feedback(rb_lb* s) {
       if (RB_RULE(rb_r_reproduces, s, a2, r2) || !(out[0] != 0.0)) return RB_PY_ALLOC;
     }
     for (i = 0; i < 3; ++i) s->tau_sent[i] = ach[i];
-    s->lb_counters[L_HAVE_SENT] = 1;
+    s->lb_counters[RB_LB_HAVE_SENT] = 1;
   }
   t3 = rb_now();
   s->times[2] = t3 - t2;
-  s->lb_counters[L_NATIVE] += 1;
+  s->lb_counters[RB_LB_NATIVE_SAMPLES] += 1;
   return RB_DONE;
 }
 

@@ -91,7 +91,7 @@ int roboat_ocp_prepare(rb_ocp* o, int a, int b) {
   return rc;
 }
 
-/* Feedback (dx0 already in o->dx0 when fixed_x0): solve the QP; on success u_0 and x_N
+/* Feedback (fixed_x0: from the initial state o->x0, dx0 = x0 - X[0]): solve the QP; on success u_0 and x_N
  * are updated at once and the rest waits for the next shift (pending); on failure the
  * iterate is kept, the warm start forgotten and the failure counted. Returns the QP
  * status (>= 1 iterations, < 0 failure). */
@@ -125,7 +125,11 @@ done:
 
 int roboat_ocp_feedback(rb_ocp* o, int fixed_x0, int use_term) {
   double t0 = rb_clock();
-  int rc = rb_feedback(o, fixed_x0, use_term);
+  int rc;
+  rb_int i;
+  if (fixed_x0)
+    for (i = 0; i < NX; ++i) o->dx0[i] = o->x0[i] - o->X[i];
+  rc = rb_feedback(o, fixed_x0, use_term);
   o->prepared = 0;
   o->t_feedback = rb_clock() - t0;
   return rc;
