@@ -158,3 +158,21 @@ def test_timing_keys_are_the_documented_ones_and_measurement_forms_are_checked()
     for bad in (y7[:5], np.zeros((2, 4)), ["a", 1, 2, 3]):
         with pytest.raises(ValueError, match=r"\[E, N, psi, r\]"):
             ctrl.feedback(0.8, bad)
+
+
+def test_a_failed_thruster_stays_failed_across_a_reconfiguration_and_bounds_are_public():
+    import numpy as np
+
+    from roboat import LBNMPC, Platform, Racetrack
+
+    pf = Platform.from_shape("side_by_side")
+    ctrl = LBNMPC(pf, Racetrack())
+    ctrl.fail_thruster(pf.thruster_names.index("h1_f3"))
+    bigger = pf.with_hull((1, 0))
+    ctrl.set_platform(bigger)
+    working = ctrl.allocator.f_max > ctrl.allocator.f_min
+    assert [n for n, ok in zip(bigger.thruster_names, working) if not ok] == ["h1_f3"]
+    ctrl.set_platform(bigger.without_hull_id(1))  # the hull with the failed thruster left
+    assert np.all(ctrl.allocator.f_max > ctrl.allocator.f_min)
+    assert ctrl.tau_max.shape == (3,) and np.all(ctrl.tau_max > 0)
+    assert set(ctrl.param_bounds) == set(ctrl.param_names)

@@ -108,8 +108,14 @@ def run_bench(steps: int = 1000, sizes: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 6
                     "cpus": os.cpu_count(), "load_average": list(os.getloadavg())},
         "paper_step_ms": 0.45,
     }
-    say("building the native kernels in an empty cache")
-    out["build"] = _build_time()
+    from ..ocp import build as _b
+
+    if _b.compiler() is None:
+        out["build"] = {"first_build_s": None, "cached_build_s": None, "backend": "no compiler",
+                        "cache_dir": str(_b.cache_dir())}
+    else:
+        say("timing a first build of the native kernels (in an empty temporary cache)")
+        out["build"] = _build_time()
 
     # ---------------------------------------------------------------- main loop, L3
     say(f"closed loop: L3 on the racetrack, {steps} samples, with IPOPT at {ipopt_samples} of them")
@@ -206,10 +212,10 @@ def run_bench(steps: int = 1000, sizes: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 6
 
     # ---------------------------------------------------------------- peers, memory
     peers: dict[str, Any] = {}
-    try:
-        import do_mpc  # noqa: F401
-    except ImportError:
-        peers["do-mpc"] = "not installed (pip install do-mpc to compare)"
+    import importlib.util
+
+    if importlib.util.find_spec("do_mpc") is None:
+        peers["do-mpc"] = 'not installed (pip install "roboat[peers]" to compare)'
     else:
         say("do-mpc on the same NMPC OCP, 40 consecutive samples of the main run")
         peers["do-mpc"] = _dompc_peer(replay, ref, ctrl.mpc.tau_max, steps,
@@ -290,8 +296,12 @@ def format_bench(b: dict[str, Any]) -> str:
     lines = [f"roboat bench on {m['processor']} ({m['cpus']} CPUs), Python {m['python']}, "
              f"load average {m['load_average'][0]:.2f}", ""]
     bd = b["build"]
-    lines.append(f"native kernels ({bd['backend']}): first build {bd['first_build_s']:.2f} s, "
-                 f"cached {bd['cached_build_s']:.2f} s (cache: {bd['cache_dir']})")
+    if bd["first_build_s"] is None:
+        lines.append(f"native kernels: no C compiler here, first build not timed (the runs below use "
+                     f"what the kernel cache {bd['cache_dir']} has for this CPU, else the CasADi VM)")
+    else:
+        lines.append(f"native kernels ({bd['backend']}): first build {bd['first_build_s']:.2f} s, "
+                     f"cached {bd['cached_build_s']:.2f} s (cache: {bd['cache_dir']})")
     lines += ["", "LB-NMPC, L3 on the paper racetrack, per sample (ms):",
               f"{'phase':<16}{'median':>10}{'p99':>10}{'max':>10}"]
     for key, s in b["lbnmpc_L3"].items():

@@ -257,6 +257,7 @@ class LBNMPC:
         self._f_prev: np.ndarray | None = None
         self.detected_failures: list[int] = []
         """Thrusters (indices over the platform at the time) found failed by the monitor."""
+        self._failed_names: set[str] = set()
         self.fault_log: list[dict] = []
         """One entry per thruster found failed: sample time ``t``, ``thruster`` index and its
         stable ``name`` (``h<id>_f<k>``)."""
@@ -338,6 +339,20 @@ class LBNMPC:
         return self.mhe.rejected_measurements
 
     @property
+    def tau_max(self) -> np.ndarray:
+        """The NMPC's bound on |tau| per axis (N, N, N m): it follows the platform with
+        ``tau_max="auto"``."""
+        return np.array(self.mpc.tau_max, dtype=float)
+
+    @property
+    def param_bounds(self) -> dict[str, tuple[float, float]]:
+        """The bounds of each learned parameter (as the estimator applies them now: the
+        alpha-type upper bounds widen with the platform)."""
+        s = self.mhe.solver
+        lo, hi = s.lbx0[6:], s.ubx0[6:]
+        return {n: (float(a), float(b)) for n, a, b in zip(self.param_names, lo, hi)}
+
+    @property
     def native(self) -> bool:
         """Whether the common case of a sample runs as one native call."""
         return self._fast is not None
@@ -365,6 +380,9 @@ class LBNMPC:
         self._monitor = ThrusterMonitor(platform.B)
         self._f_prev = None
         self.counters[_HAVE_SENT] = 0
+        names = platform.thruster_names  # a failed thruster stays failed on the new platform
+        for name in sorted(self._failed_names & set(names)):
+            self.allocator = self.allocator.without_thruster(names.index(name))
         if self._started and np.any(delta != 0.0):
             # the estimator's window and the plan describe the old CM: move them with it
             for s in (self.mhe.solver, self.mpc.solver):
@@ -382,8 +400,10 @@ class LBNMPC:
 
     def fail_thruster(self, index: int) -> None:
         """Thruster ``index`` (0-based over the platform) is known to have failed: it is
-        removed from allocation and the others take its share."""
+        removed from allocation and the others take its share (also after a later
+        reconfiguration, while its hull is part of the platform)."""
         self.allocator = self.allocator.without_thruster(index)
+        self._failed_names.add(self.platform.thruster_names[index])
 
     # ------------------------------------------------------------------ phases
     def step(self, t: float, y: np.ndarray) -> Command:

@@ -62,6 +62,9 @@ def _tau_bound(controller: Any) -> list[float] | None:
 
 def _param_bounds(controller: Any) -> dict[str, list[float]] | None:
     """The learned parameters' bounds of the controller's estimator, by name, if known."""
+    pb = getattr(controller, "param_bounds", None)
+    if isinstance(pb, dict):
+        return {str(n): [float(a), float(b)] for n, (a, b) in pb.items()}
     pset = getattr(getattr(controller, "mhe", None), "pset", None)
     names, lo, hi = (getattr(pset, k, None) for k in ("names", "lower", "upper"))
     if names is None or lo is None or hi is None or not (len(names) == len(lo) == len(hi)):
@@ -80,12 +83,18 @@ def _failed_names(plant: Any) -> set[str]:
 def _note_detections(controller: Any, plant: Any, t: float, seen: int,
                      fault_times: dict[str, float], log: list[dict[str, Any]]) -> int:
     """Append the thrusters the controller found failed since the last sample."""
-    found = getattr(controller, "detected_failures", None)
-    if not isinstance(found, list) or len(found) <= seen:
+    found = getattr(controller, "fault_log", None)  # [{t, thruster, name}] (LB-NMPC)
+    if isinstance(found, list):
+        found = [(f["thruster"], f["name"]) for f in found]
+    else:  # any controller with a list of indices found failed
+        found = getattr(controller, "detected_failures", None)
+        if not isinstance(found, list):
+            return seen
+        names = getattr(plant.platform, "thruster_names", ())
+        found = [(i, names[i] if 0 <= i < len(names) else f"thruster {i}") for i in found]
+    if len(found) <= seen:
         return seen
-    names = getattr(plant.platform, "thruster_names", ())
-    for idx in found[seen:]:
-        name = names[idx] if 0 <= idx < len(names) else f"thruster {idx}"
+    for idx, name in found[seen:]:
         t_fault = fault_times.get(name)
         again = any(f["thruster"] == name for f in log)
         log.append({"thruster": name, "index": int(idx), "t_found": round(t, 9), "t_fault": t_fault,

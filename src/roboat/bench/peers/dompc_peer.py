@@ -41,8 +41,13 @@ def run_dompc(states: np.ndarray, times: np.ndarray, alphas: np.ndarray, referen
     dict
         ``make_step_ms`` (list), ``first_tau`` (K, 3) and the build time.
     """
+    import warnings
+
     import casadi as ca
-    import do_mpc
+
+    with warnings.catch_warnings():  # do-mpc announces its optional features on import
+        warnings.simplefilter("ignore", UserWarning)
+        import do_mpc
 
     from ...model.dynamics import cvdm_rhs_sym, hold_thrust_sym, parameter_set, rk4
     from ...control.nmpc import WEIGHT_PRESETS
@@ -89,7 +94,9 @@ def run_dompc(states: np.ndarray, times: np.ndarray, alphas: np.ndarray, referen
         return tvp
 
     mpc.set_tvp_fun(tvp_fun)
-    mpc.setup()
+    with warnings.catch_warnings():  # do-mpc's own numpy-on-CasADi call (casadi issue 2959)
+        warnings.simplefilter("ignore", FutureWarning)
+        mpc.setup()
     build = time.perf_counter() - t0
     mpc.t0 = float(times[0])
     mpc.x0 = states[0]
