@@ -96,6 +96,9 @@ def _as_measurement(y: object) -> np.ndarray:
 class LBNMPC:
     """Learning-based NMPC of a latched platform.
 
+    One controller is driven from one thread at a time: its native sample runs outside
+    the GIL on buffers that :meth:`set_platform` and :meth:`fail_thruster` replace.
+
     Parameters
     ----------
     platform : Platform
