@@ -71,6 +71,6 @@ def test_dompc_peer_solves_the_same_ocp():
         mpc = NMPC(weights="tuned", tau_max=40.0)
         mpc.initialize(xs[k], np.array([alphas[k]]), ref.sample(times[k], mpc.N, mpc.Ts))
         mpc.solver.u_prev = np.zeros(3)  # do-mpc's first step: the previous input is 0
-        res = mpc.solver.solve(x0=np.concatenate([xs[k], [alphas[k]]]), max_iter=200, tol=1e-10)
+        res = mpc.solver.solve(x0=xs[k], max_iter=200, tol=1e-10)
         assert res.converged
         np.testing.assert_allclose(first, mpc.solver.u[0], atol=2e-3)

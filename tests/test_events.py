@@ -144,9 +144,12 @@ def test_latch_learns_a_bigger_alpha_and_unlatch_a_smaller_one() -> None:
     lat, unl = _run(*FAULTS["latch"][0]), _run(*FAULTS["unlatch"][0])
     assert lat.meta["events_applied"][0]["cells"] == [[0, 0], [1, 0], [0, 1], [1, 1]]
     assert unl.meta["events_applied"][0]["cells"] == [[0, 0], [1, 0]]
-    before = float(np.mean(lat.alpha[(lat.t >= 15) & (lat.t < T_FAULT), 0]))  # ~2.9 for L3
-    assert np.mean(lat.alpha[lat.t >= DURATION - 30, 0]) > before + 0.5  # measured: ~4.0
-    assert np.mean(unl.alpha[unl.t >= DURATION - 30, 0]) < before - 0.5  # measured: ~2.0
+    # the learned translational gain is 1 / (hull count): 1/3 for L3 (a straight's estimate
+    # shares the evidence with the current: measured 0.41 on the first straight)
+    before = float(np.mean(lat.alpha[(lat.t >= 15) & (lat.t < T_FAULT), 0]))
+    assert 1 / 3 - 0.02 < before < 0.5
+    assert np.mean(lat.alpha[lat.t >= DURATION - 30, 0]) == pytest.approx(1 / 4, rel=0.03)
+    assert np.mean(unl.alpha[unl.t >= DURATION - 30, 0]) == pytest.approx(1 / 2, rel=0.03)
     assert lat.forces.shape[1] == 16 and unl.forces.shape[1] == 12
 
 

@@ -65,21 +65,25 @@ def _runs(out: Path) -> dict[str, int]:
 
 @pytest.mark.slow
 def test_paper_stops_on_ctrl_c_keeps_runs_and_resumes(tmp_path: Path) -> None:
+    from roboat.study.experiments import CONFIGS, paper_config
+
+    cfg = paper_config(quick=True)
+    planned = cfg["reps"] * len(cfg["controllers"]) * len(CONFIGS)
     out = tmp_path / "p"
-    with _roboat(["paper", "--reps", "2", "--out", str(out)], tmp_path) as p:
+    with _roboat(["paper", "--quick", "--out", str(out)], tmp_path) as p:
         _wait_for(lambda: len(_runs(out)) >= 2, p)
         rc, dt = _stop(p, signal.SIGINT)
     assert rc == 130 and dt < EXIT_WITHIN
     first = _runs(out)
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["partial"] and metrics["runs_done"] == len(first) and metrics["runs_planned"] == 48
+    assert metrics["partial"] and metrics["runs_done"] == len(first) and metrics["runs_planned"] == planned
     assert "PARTIAL" in (out / "summary.md").read_text()
     err = (tmp_path / "stderr.txt").read_text()
     assert "resumes" in err and "Traceback" not in err
-    with _roboat(["paper", "--reps", "2", "--out", str(out), "--quiet"], tmp_path) as p:
+    with _roboat(["paper", "--quick", "--out", str(out), "--quiet"], tmp_path) as p:
         assert p.wait(timeout=300) == 0
     after = _runs(out)
-    assert len(after) == 48 and all(after[k] == v for k, v in first.items())  # not redone
+    assert len(after) == planned and all(after[k] == v for k, v in first.items())  # not redone
     metrics = json.loads((out / "metrics.json").read_text())
     assert not metrics["partial"] and metrics["runs_resumed"] == len(first)
     assert (out / "figures" / "fig7_boxplot.png").is_file()

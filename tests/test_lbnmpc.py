@@ -15,17 +15,30 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def l3_runs():
-    return {c: run_one("L3", c, seed=3) for c in ("lbnmpc", "lbnmpc_frozen")}
+    return {c: run_one("L3", c, seed=3) for c in ("lbnmpc", "lbnmpc_frozen", "lbnmpc_legacy", "oracle")}
 
 
-def test_l3_learning_tracks_within_5cm_and_learns_alpha(l3_runs):
+def test_l3_learning_tracks_within_2cm_and_learns_the_truth_plant(l3_runs):
+    """The default learns the L3's exact model (gains and yaw damping ratio) within a lap."""
+    from roboat.control.lbnmpc import oracle_parameters
+
     m = l3_runs["lbnmpc"].metrics()
     assert m["completed"]
-    assert m["mean_error_m"] < 0.05
+    assert m["mean_error_m"] < 0.022  # measured 0.0189 (seed 3)
+    truth = oracle_parameters(Platform.from_shape("L3"))
+    assert abs(m["g_trans_mean_last"] / truth[0] - 1) < 0.01
+    assert abs(m["g_yaw_mean_last"] / truth[1] - 1) < 0.05
+    assert abs(m["yaw_damping_ratio_mean_last"] / truth[2] - 1) < 0.1
+    assert abs(m["current_E_mean_last"]) < 0.01 and abs(m["current_N_mean_last"]) < 0.01
+    assert m["nonfinite_commands"] == 0 and m["max_abs_force_N"] <= 35.0
+    assert m["mean_estimation_error_m"] < 0.3 * m["mean_measurement_error_m"]
+
+
+def test_paper_preset_learns_alpha_between_surge_and_yaw(l3_runs):
+    m = l3_runs["lbnmpc_legacy"].metrics()
+    assert m["completed"] and m["mean_error_m"] < 0.05
     assert 2.0 < m["alpha_mean_last"] < 4.0  # three hulls: between surge (3) and yaw values
     assert 0.25 <= m["alpha_min"] and m["alpha_max"] <= 10.0
-    assert m["nonfinite_commands"] == 0 and m["max_abs_force_N"] <= 35.0
-    assert m["mean_estimation_error_m"] < m["mean_measurement_error_m"]
 
 
 def test_learning_beats_frozen_alpha_on_l3(l3_runs):
@@ -76,7 +89,9 @@ def test_run_paper_writes_everything_and_reports_failures(tmp_path, monkeypatch)
     assert set(data["configs"]) == {"single", "L3"}
     cell = data["configs"]["L3"]["lbnmpc"]
     assert len(cell["mean_errors_m"]) == 1 and cell["completed"]
-    assert "alpha_mean_last30s" in cell and "total_ms_median" in cell
+    assert "learned_mean_last30s" in cell and "total_ms_median" in cell
+    assert set(cell["learned_mean_last30s"]) == {"g_trans", "g_yaw", "yaw_damping_ratio",
+                                                 "current_E", "current_N"}
     assert (out / "summary.md").read_text().count("|") > 20
     assert (out / "figures" / "fig7_boxplot.png").stat().st_size > 0
     with pytest.raises(ValueError, match="controller must be one of"):
@@ -111,15 +126,16 @@ def test_large_platforms_get_bounds_that_fit_them():
     cells = [(i, j) for i in range(4) for j in range(4)]
     pf = Platform.from_cells(cells)
     ref = Racetrack(radius=3.0)
-    ctrl = LBNMPC(pf, ref)
-    assert ctrl.mhe.pset.upper[0] == 32.0
+    assert LBNMPC(pf, ref, learn="alpha").mhe.pset.upper[0] == 32.0  # alpha: n hulls x 2
+    ctrl = LBNMPC(pf, ref)  # the default's gains reach 1/16 from 1 (bounds 0.01 .. 4)
+    assert ctrl.mhe.pset.lower[0] < 1.0 / 16
     assert np.all(ctrl.mpc.tau_max > 40.0)
     plant = Plant(pf, x0=np.array([*ref.start_pose, 0, 0, 0]))
     res = run_closed_loop(plant, Sensors(seed=0), ctrl, ref, 90.0)
     m = res.metrics()
     assert m["completed"] and m["nonfinite_commands"] == 0
-    assert res.error[res.t > 60].mean() < 0.1
-    assert 10.0 < m["alpha_mean_last"] < 32.0
+    assert res.error[res.t > 60].mean() < 0.03
+    assert abs(m["g_trans_mean_last"] * 16 - 1.0) < 0.01  # 1/16: sixteen hulls
 
 
 @pytest.mark.parametrize("kw, field", [
@@ -176,3 +192,56 @@ def test_a_failed_thruster_stays_failed_across_a_reconfiguration_and_bounds_are_
     assert np.all(ctrl.allocator.f_max > ctrl.allocator.f_min)
     assert ctrl.tau_max.shape == (3,) and np.all(ctrl.tau_max > 0)
     assert set(ctrl.param_bounds) == set(ctrl.param_names)
+
+
+def test_oracle_is_the_floor_and_learning_costs_little(l3_runs):
+    """The oracle (the default given the truth plant's parameters) is better than the
+    learned default, which is within 60 % of it (measured 1.3x over one lap, seed 3: the
+    cost of learning gains and current from alpha0 = 1), and both beat the legacy default."""
+    e = {c: r.metrics()["mean_error_m"] for c, r in l3_runs.items()}
+    assert e["oracle"] < e["lbnmpc"] < 1.6 * e["oracle"]
+    assert e["lbnmpc"] < 0.7 * e["lbnmpc_legacy"]
+
+
+def test_run_paper_reports_each_learned_variant_against_the_oracle(tmp_path):
+    from roboat.study.experiments import oracle_ratios
+
+    data = run_paper(reps=2, out=tmp_path, progress=False, configs=("back_to_front",), workers=1,
+                     duration=30.0, controllers=("lbnmpc", "oracle", "lbnmpc_ekf", "lbnmpc_frozen"))
+    r = oracle_ratios(data)
+    assert set(r) == {"lbnmpc", "lbnmpc_ekf"}  # frozen and oracle are not learned variants
+    assert 1.0 < r["lbnmpc"]["back_to_front"] < 2.5  # the start from alpha0 = 1 costs most here
+    assert r["lbnmpc_ekf"]["back_to_front"] > 1.0  # (the EKF diverges on some starts: seed 1)
+    summary = (tmp_path / "summary.md").read_text()
+    assert "divided by the oracle's" in summary and "| lbnmpc_ekf |" in summary
+
+
+def test_ekf_peer_learns_the_l3_and_tracks_like_the_nmhe():
+    from roboat.control.lbnmpc import oracle_parameters
+
+    pf, ref = Platform.from_shape("L3"), Racetrack()
+    runs = {}
+    for est in ("nmhe", "ekf"):
+        ctrl = LBNMPC(pf, ref, estimator=est, tau_max=40.0)
+        assert ctrl.native == (est == "nmhe")
+        plant = Plant(pf, x0=np.array([*ref.start_pose, 0, 0, 0]))
+        runs[est] = run_closed_loop(plant, Sensors(seed=2), ctrl, ref, ref.end_time).metrics()
+    m = runs["ekf"]
+    assert m["completed"] and m["mean_error_m"] < 0.025
+    assert abs(m["g_trans_mean_last"] / oracle_parameters(pf)[0] - 1) < 0.02
+    assert m["mean_error_m"] < 1.25 * runs["nmhe"]["mean_error_m"]
+
+
+def test_saturated_spin_is_left_by_a_cold_restart():
+    """L3 without the current estimate, seed 5: an early gain estimate 20x too small spins
+    the platform with every thrust axis saturated; the watchdog restarts the NMPC and the
+    run recovers (without it: 4.1 m mean error). Native sample and Python agree."""
+    pf, ref = Platform.from_shape("L3"), Racetrack()
+    out = []
+    for native in (True, False):
+        ctrl = LBNMPC(pf, ref, estimate_current=False, tau_max=40.0, native_sample=native)
+        plant = Plant(pf, x0=np.array([*ref.start_pose, 0, 0, 0]))
+        res = run_closed_loop(plant, Sensors(seed=5), ctrl, ref, ref.end_time)
+        out.append((res.metrics()["mean_error_m"], ctrl.mpc_restarts))
+    assert out[0][1] == 1 and out[0][0] < 0.03
+    assert out[0][0] == pytest.approx(out[1][0], abs=1e-9) and out[0][1] == out[1][1]

@@ -36,7 +36,7 @@ def test_run_writes_an_mcap_that_reads_back(tmp_path):
             hulls.append(len(upd.entities[0].cubes))
         assert hulls[0] == 3 and hulls[-1] == 4  # the latch shows
         alpha = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/alpha"])]
-        assert "alpha" in alpha[-1]
+        assert "g_trans" in alpha[-1]
         events = [(m.log_time, json.loads(m.data)) for _, _, m in reader.iter_messages(topics=["/events"])]
         assert [(t, e["event"], e["n_hulls"]) for t, e in events] == [(4_000_000_000, "latch", 4)]
         assert len(events[0][1]["tau_max"]) == 3  # the controller's bound after the latch

@@ -33,7 +33,8 @@ def _simulate(mhe, alpha, n, rng=None, psi0=0.3, sigma=(0.05, 0.05, 0.07, 0.01),
 
 @pytest.mark.parametrize("alpha", [0.5, 1.0, 2.0, 3.0, 5.0])
 def test_alpha_converges_within_2_percent_on_noise_free_data(alpha):
-    mhe = NMHE()
+    """The paper's NMHE (fixed arrival cost) forgets the start and becomes exact."""
+    mhe = NMHE(arrival="fixed")
     truth, est, _ = _simulate(mhe, alpha, 120)
     assert abs(est[-1, 6] - alpha) / alpha < 0.02
     # and the state estimate is then exact too
@@ -123,7 +124,7 @@ def test_alpha_trans_yaw_recovers_both_within_5_percent(a_t, a_psi):
     1/a_t, 1/a_psi^2))."""
     from roboat.model.dynamics import cvdm_rhs as f
 
-    mhe = NMHE(learn="alpha_trans_yaw")
+    mhe = NMHE(learn="alpha_trans_yaw", arrival="fixed")
     est = _simulate_model(mhe, lambda a, b: f(a, b, [a_t, a_psi], learn="alpha_trans_yaw"), 150)
     assert abs(est[6] - a_t) / a_t < 0.05
     assert abs(est[7] - a_psi) / a_psi < 0.05
@@ -139,9 +140,88 @@ def test_mass_damping_is_exact_for_a_platform_truth_plant():
     Binv = np.linalg.pinv(pf.B)
     M, D, h = pf.mass_matrix, pf.damping_matrix, pf.hull
     k_true = np.array([M[0, 0] / h.m11, M[2, 2] / h.m33, D[2, 2] / h.zeta_r])
-    mhe = NMHE(learn="mass_damping")
+    mhe = NMHE(learn="mass_damping", arrival="fixed")
     est = _simulate_model(mhe, lambda a, b: truth_rhs(a, Binv @ b, pf), 200)
     np.testing.assert_allclose(est[6:9], k_true, rtol=0.05)
+
+
+@pytest.mark.parametrize("shape", ["single", "L3", "sq3x3", "line4"])
+def test_default_gains_are_learned_exactly_from_a_platform_truth_plant(shape):
+    """The default estimator (gains, propagated arrival cost) on noise-free truth-plant data
+    of any platform of identical hulls: the truth values within 3 % (translation 0.1 %)
+    after 40 s of rich inputs."""
+    from roboat import Platform
+    from roboat.model.dynamics import truth_rhs
+    from roboat.control.lbnmpc import oracle_parameters
+
+    cells = {"sq3x3": [(i, j) for i in range(3) for j in range(3)],
+             "line4": [(0, 0), (1, 0), (2, 0), (3, 0)]}
+    pf = Platform.from_cells(cells[shape]) if shape in cells else Platform.from_shape(shape)
+    Binv = np.linalg.pinv(pf.B)
+    mhe = NMHE(learn="gains", process_noise=(0, 0, 0, 0.001, 0.001, 0.001))
+    assert mhe.arrival == "propagated"
+    scale = np.array([1.0, 1.0, 1.0 / mhe.pset.default[1]]) * np.array(
+        [pf.n_hulls, pf.n_hulls, 1.0 / oracle_parameters(pf, "gains")[1]]) ** 0.5  # a heavier platform gets more thrust
+    x = np.array([0.0, 0.0, 0.3, 0.0, 0.0, 0.0])
+    mhe.initialize(np.array([x[0], x[1], x[2], x[5]]))
+    for k in range(200):
+        y = np.array([x[0], x[1], np.pi - np.mod(np.pi - x[2], 2 * np.pi), x[5]])
+        _, p = mhe.feedback(y)
+        tau = scale * _rich_tau(k)
+        mhe.prepare(tau)
+        x = rk4(lambda a, b: truth_rhs(a, Binv @ b, pf), x, tau, 0.2, 10)
+    truth = oracle_parameters(pf, "gains")
+    np.testing.assert_allclose(p[0], truth[0], rtol=1e-3)
+    np.testing.assert_allclose(p[1:], truth[1:], rtol=0.03)
+
+
+def test_propagated_arrival_equals_an_extended_kalman_filter():
+    """On noisy data the NMHE with the propagated arrival cost and the EKF of the same noise
+    model give the same state and translational gain (the window changes little: both
+    carry every past sample), and the same parameter covariance."""
+    from roboat.model.dynamics import cvdm_rhs as f
+    from roboat.control.ekf import EKF
+
+    pn = (0, 0, 0, 0.002, 0.002, 0.002)
+    truth = [0.5, 0.4, 1.3]
+    m, e = NMHE(learn="gains", process_noise=pn, adaptive_walk=None), EKF(learn="gains", process_noise=pn)
+    rng = np.random.default_rng(0)
+    x = np.zeros(6)
+    m.initialize(np.zeros(4))
+    e.initialize(np.zeros(4))
+    for _ in range(m.N):  # the EKF's equivalent of the NMHE's window before the first sample
+        e.prepare(np.zeros(3))
+    err_m, err_e = [], []
+    for k in range(300):
+        tau = np.array([5 + 3 * np.sin(k / 5), np.cos(k / 3), 0.3 * np.sin(k / 7)])
+        y = np.array([x[0], x[1], x[2], x[5]]) + rng.standard_normal(4) * [0.05, 0.05, 0.07, 0.01]
+        xm, pm = m.feedback(y)
+        xe, pe = e.feedback(y)
+        if k >= 50:
+            err_m.append(np.hypot(*(xm[:2] - x[:2])))
+            err_e.append(np.hypot(*(xe[:2] - x[:2])))
+            assert abs(pm[0] - pe[0]) < 0.01
+        m.prepare(tau)
+        e.prepare(tau)
+        x = rk4(lambda a, b: f(a, b, truth, learn="gains"), x, tau, 0.2, 10)
+    assert np.mean(err_m) == pytest.approx(np.mean(err_e), rel=0.02)
+    assert np.mean(err_m) < 0.2 * 0.0627  # a fifth of the raw sensor's mean error
+    sd_m = np.sqrt(np.diag(m.arrival_covariance))[6:]
+    sd_e = np.sqrt(np.diag(e.P))[6:]
+    np.testing.assert_allclose(sd_m, sd_e, rtol=0.1)
+
+
+def test_parameter_prior_reset_reopens_learning():
+    """After convergence the parameters hardly move; resetting their prior (what LB-NMPC
+    does when the platform changes) lets the NMHE learn new values quickly."""
+    from roboat.model.dynamics import cvdm_rhs as f
+
+    mhe = NMHE(learn="gains", process_noise=(0, 0, 0, 0.001, 0.001, 0.001), adaptive_walk=None)
+    est = _simulate_model(mhe, lambda a, b: f(a, b, [0.5, 0.3, 1.4], learn="gains"), 150)
+    np.testing.assert_allclose(est[6:9], [0.5, 0.3, 1.4], rtol=0.01)
+    assert np.sqrt(mhe.arrival_covariance[6, 6]) < 0.01
+    mhe.reset_parameter_prior()
+    assert mhe.arrival_covariance[6, 6] == pytest.approx(1.0)
 
 
 def test_constant_current_is_recovered_within_1cm_per_s():

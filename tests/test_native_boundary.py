@@ -31,7 +31,7 @@ def test_wrong_sizes_are_refused_by_both_backends(compiled: bool) -> None:
     s = NMPC(compiled=compiled).solver
     assert s.backend == ("compiled" if compiled else "casadi-vm")
     x, u, p = np.zeros(s.ocp.nx), np.zeros(3), np.zeros(s.ocp.n_p)
-    x[6] = 1.0  # alpha
+    p[16:] = 1.0  # alpha (stage data of the NMPC)
     assert np.all(np.isfinite(s.dynamics(x, u, p)))
     for bad in ((x[:-1], u, p), (x, u[:2], p), (x, u, p[:-2])):
         with pytest.raises((ValueError, RuntimeError)):
@@ -95,11 +95,16 @@ def test_the_native_sample_keeps_what_it_points_to_alive() -> None:
 def test_bad_arrays_do_not_reach_the_native_sample() -> None:
     ref, pf = Racetrack(), Platform.from_shape("single")
     ctrl = LBNMPC(pf, ref)
-    kw = dict(settings=ctrl.mhe.settings_array, w_meas=ctrl.mhe.w_meas, gate_counters=ctrl.mhe.counters,
-              q_run=ctrl.mpc.q_run, tau_sent=np.zeros(3), counters=np.zeros(4, np.int64),
-              allocator=ctrl.allocator)
+    m = ctrl.mhe
+    kw = dict(settings=m.settings_array, w_meas=m.w_meas, gate_counters=m.counters,
+              filter_state=m.filter_state, walk=m.walk_array, walk_settings=m.walk_settings,
+              arrival=True, q_run=ctrl.mpc.q_run, p_model=ctrl.mpc.p_model, tau_sent=np.zeros(3),
+              counters=np.zeros(5, np.int64), allocator=ctrl.allocator)
     NativeSample(ctrl.mhe.solver.kernel, ctrl.mpc.solver.kernel, **kw)
-    for name, bad in (("counters", np.zeros(4)), ("tau_sent", np.zeros(4)), ("w_meas", np.zeros(4, np.float32))):
+    ro = np.zeros(3)
+    ro.flags.writeable = False
+    for name, bad in (("counters", np.zeros(5)), ("tau_sent", np.zeros(4)), ("w_meas", np.zeros(4, np.float32)),
+                      ("tau_sent", ro)):
         with pytest.raises(build.KernelUnavailable, match=name):
             NativeSample(ctrl.mhe.solver.kernel, ctrl.mpc.solver.kernel, **{**kw, name: bad})
 

@@ -4,7 +4,8 @@ Each case runs the same closed loop twice, with ``native_sample`` on and off, an
 compares every command, estimate and counter. The cases make the native sample hand
 back to Python at each of its exits (first sample, rejected and missing measurements,
 a force not applied as sent, saturated allocation, a reconfiguration). Both run the same
-rules (roboat.control.rules) and agree to ~1e-13 here; the tolerances are 1e-11.
+rules (roboat.control.rules) and agree to ~1e-12 in the estimates here (the forces, through
+the stiff NMPC weights, to ~2e-10); the tolerances are 1e-11 on estimates, 1e-9 N on forces.
 """
 
 import numpy as np
@@ -13,7 +14,7 @@ import pytest
 from roboat import Platform, Racetrack
 from roboat.control.lbnmpc import LBNMPC
 from roboat.sim import Plant, Sensors, run_closed_loop
-from roboat.sim.events import (Latch, NanMeasurement, Outlier, SensorDropout,
+from roboat.sim.events import (CurrentChange, Latch, NanMeasurement, Outlier, SensorDropout,
                                ThrusterFailure, Unlatch)
 
 pytestmark = pytest.mark.requires_cc
@@ -29,6 +30,12 @@ CASES = {
     "saturated_allocation": dict(shape="single", T=12.0, tau_max=200.0, offset=(4.0, -3.0, 2.0)),
     "trans_yaw_current": dict(shape="line3", T=16.0, learn="alpha_trans_yaw",
                               estimate_current=True, plant=dict(current=(0.05, -0.05))),
+    # the innovation-driven walk reacts (level above its threshold), handed back and forth
+    "current_change_dropout": dict(shape="L3", T=40.0, events=(
+        CurrentChange(t=8.0, current=(0.08, -0.06)), SensorDropout(t=20.0, duration=1.0))),
+    "paper_fixed_arrival": dict(shape="L3", T=16.0, learn="alpha", arrival="fixed",
+                                estimate_current=False),
+    "no_current": dict(shape="back_to_front", T=16.0, estimate_current=False),
 }
 
 
@@ -38,7 +45,7 @@ def _run(case: dict, native: bool):
     x0 = np.array([*ref.start_pose, 0.0, 0.0, 0.0])
     x0[:3] += case.get("offset", (0.0, 0.0, 0.0))
     plant = Plant(pf, x0=x0, **case.get("plant", {}))
-    opts = {k: case[k] for k in ("learn", "estimate_current", "tau_max") if k in case}
+    opts = {k: case[k] for k in ("learn", "estimate_current", "tau_max", "arrival") if k in case}
     ctrl = LBNMPC(pf, ref, native_sample=native, **opts)
     assert ctrl.native == native
     res = run_closed_loop(plant, Sensors(seed=5), ctrl, ref, case["T"], events=case.get("events", ()))
@@ -49,13 +56,22 @@ def _run(case: dict, native: bool):
 def test_native_sample_equals_python(name):
     (a, ca), (b, cb) = _run(CASES[name], True), _run(CASES[name], False)
     assert a.meta.get("completed", True) and b.meta.get("completed", True)
-    np.testing.assert_allclose(a.forces, b.forces, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(a.forces, b.forces, rtol=0, atol=1e-9)
     np.testing.assert_allclose(a.x_hat, b.x_hat, rtol=0, atol=1e-11)
     np.testing.assert_allclose(a.alpha, b.alpha, rtol=0, atol=1e-11)
     for key in ("solver_failures", "dropped_measurements", "rejected_measurements"):
         assert getattr(ca, key) == getattr(cb, key), key
     assert ca.detected_failures == cb.detected_failures
     assert ca.mhe.n_samples == cb.mhe.n_samples
+    assert ca.mhe.innovation == pytest.approx(cb.mhe.innovation, abs=1e-11)
+    np.testing.assert_allclose(ca.mhe.solver.p0, cb.mhe.solver.p0, rtol=0, atol=1e-9)
+
+
+def test_the_adaptive_walk_reacts_to_a_current_change():
+    a, ca = _run(CASES["current_change_dropout"], True)
+    assert ca.mhe.adaptive_walk is not None
+    # the current is learned after the change (the walk grew while the model did not fit)
+    assert np.abs(a.alpha[a.t > 30, 3:5].mean(axis=0) - [0.08, -0.06]).max() < 0.01
 
 
 def test_native_sample_does_the_common_case():

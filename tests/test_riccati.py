@@ -12,6 +12,8 @@ import pytest
 
 from roboat.control.mhe import NMHE
 from roboat.control.nmpc import NMPC
+from roboat.control.rules import MPC_STAGE
+from roboat.model.dynamics import parameter_set
 
 pytestmark = pytest.mark.requires_cc
 
@@ -23,8 +25,10 @@ CASES = {
     "mhe_frozen_alpha": lambda: NMHE(process_noise=NOISE, fixed_params=True),
     "mhe_trans_yaw": lambda: NMHE(process_noise=NOISE, learn="alpha_trans_yaw"),
     "nmpc_paper": lambda: NMPC(weights="paper", input_reference="zero"),
-    "nmpc_tuned_rate_penalty": lambda: NMPC(),
+    "nmpc_tuned_rate_penalty": lambda: NMPC(weights="tuned"),
+    "nmpc_default": lambda: NMPC(learn="gains"),
     "nmpc_mass_damping": lambda: NMPC(learn="mass_damping"),
+    "mhe_gains_current": lambda: NMHE(process_noise=NOISE, learn=parameter_set("gains").with_current()),
 }
 
 
@@ -37,16 +41,19 @@ def _random_problem(est, seed: int, wide: bool = False) -> None:
             s.lbu, s.ubu = np.full(s.lbu.shape, -1e6), np.full(s.ubu.shape, 1e6)
         s.lbx0, s.ubx0 = np.full(s.lbx0.shape, -1e6), np.full(s.ubx0.shape, 1e6)
     s.x = rng.normal(scale=0.3, size=s.x.shape)
-    s.x[:, 6:] = rng.uniform(0.8, 2.5)
+    s.x[:, 6:] = rng.uniform(0.8, 2.5)  # the NMHE's parameters (states of its window)
     if s.u.size:
         s.u = rng.normal(scale=0.01 if isinstance(est, NMHE) else 5.0, size=s.u.shape)
     p = np.abs(rng.normal(size=s.p.shape))
     if isinstance(est, NMHE):
         p[:, 4:8] = est.w_meas  # every sample measured
+    else:
+        p[:, MPC_STAGE.par:] = rng.uniform(0.8, 2.5)  # the NMPC's parameters (stage data)
     s.p = p
-    if s.p0.size:
-        s.p0 = np.concatenate([s.x[0] + rng.normal(scale=0.1, size=s.x.shape[1]),
-                               np.abs(rng.normal(size=s.x.shape[1])) + 0.1])
+    if s.p0.size:  # arrival [m, W (a full lower-triangular factor), q_abs, q_rel]
+        nz = s.x.shape[1]
+        W = np.tril(rng.normal(scale=0.2, size=(nz, nz)), -1) + np.diag(np.abs(rng.normal(size=nz)) + 0.1)
+        s.p0 = np.concatenate([s.x[0] + rng.normal(scale=0.1, size=nz), W.ravel(), np.zeros(2 * nz)])
 
 
 def _step(est, seed: int, method: str, x0=None, wide: bool = False):
@@ -72,8 +79,7 @@ def test_riccati_step_equals_condensed(name, seed):
     a, b = CASES[name](), CASES[name]()
     x0 = None
     if isinstance(a, NMPC):
-        x0 = np.concatenate([np.random.default_rng(seed + 10).normal(scale=0.3, size=6),
-                             np.full(a.nz - 6, 1.7)])
+        x0 = np.random.default_rng(seed + 10).normal(scale=0.3, size=6)
     used, xa, ua, cond_after = _step(a, seed, "riccati", x0, wide=True)
     assert used == "riccati" and not cond_after  # prepared and solved by the Riccati recursion
     _, xb, ub, _ = _step(b, seed, "condensed", x0, wide=True)
@@ -133,6 +139,7 @@ def test_soft_bounds_without_rate_penalty_match_the_vm():
     for compiled in (True, False):
         plant = Plant(pf, x0=np.array([*ref.start_pose, 0, 0, 0]))
         ctrl = LBNMPC(pf, ref, compiled=compiled, weights="paper", speed_limits=(0.12, 0.05, 0.05))
+        assert ctrl.mhe.arrival == "propagated"  # the arrival update too: native vs VM
         runs.append(run_closed_loop(plant, Sensors(seed=3), ctrl, ref, 10.0))
     np.testing.assert_allclose(runs[0].forces, runs[1].forces, atol=1e-7)
 
@@ -140,8 +147,8 @@ def test_soft_bounds_without_rate_penalty_match_the_vm():
 def test_violated_input_bound_with_rate_penalty_falls_back():
     """The NMPC (input-rate term as augmented state): a tight thrust bound is violated
     by the Riccati minimiser; the condensed QP gives the bounded step."""
-    a, b = NMPC(tau_max=0.5), NMPC(tau_max=0.5)
-    x0 = np.concatenate([np.random.default_rng(7).normal(scale=0.3, size=6), [1.7]])
+    a, b = NMPC(tau_max=0.5, weights="tuned"), NMPC(tau_max=0.5, weights="tuned")
+    x0 = np.random.default_rng(7).normal(scale=0.3, size=6)
     used, xa, ua, cond_after = _step(a, 7, "riccati", x0)
     assert used == "riccati" and cond_after
     _, xb, ub, _ = _step(b, 7, "condensed", x0)

@@ -22,11 +22,11 @@ def _nmpc_instance(seed, **kw):
     x0 = xr[0] + np.concatenate([rng.normal(0, 0.3, 2), rng.normal(0, 0.2, 1), rng.normal(0, 0.05, 3)])
     alpha = rng.uniform(0.5, 4.0)
     mpc.initialize(x0, np.array([alpha]), xr)
-    return mpc, np.concatenate([x0, [alpha]])
+    return mpc, x0  # the parameters are stage data of the NMPC
 
 
 @settings(max_examples=6, deadline=None)
-@given(seed=st.integers(0, 10_000), preset=st.sampled_from(["paper", "tuned"]),
+@given(seed=st.integers(0, 10_000), preset=st.sampled_from(["paper", "tuned", "default"]),
        input_reference=st.sampled_from(["hold", "zero"]))
 def test_nmpc_rti_converges_to_ipopt(seed, preset, input_reference):
     mpc, z0 = _nmpc_instance(seed, weights=preset, input_reference=input_reference)
@@ -43,7 +43,7 @@ def test_nmpc_with_active_input_bounds_and_soft_area_matches_ipopt():
     mpc = NMPC(weights="tuned", area=(-1.0, 7.0, -3.5, 0.6), speed_limits=(0.5, 0.3, 0.5))
     xr = REF.sample(10.0, mpc.N, mpc.Ts)
     x0 = xr[0] + np.array([-1.5, 0.8, 0.4, 0.0, 0.0, 0.0])
-    z0 = np.concatenate([x0, [2.0]])
+    z0 = x0
     mpc.initialize(x0, np.array([2.0]), xr)
     ip = IpoptOcp(mpc.solver)
     X_ip, U_ip, stats = ip.solve(x0=z0)
@@ -141,3 +141,31 @@ def test_solve_reports_when_it_did_not_converge():
     with pytest.warns(RuntimeWarning, match="did not converge in 2 iterations"):
         res = mpc.solver.solve(x0=z0, max_iter=2, tol=1e-14)
     assert not res.converged and res.iterations == 2 and res.step > 1e-14
+
+
+@pytest.mark.parametrize("fixed", [False, True])
+def test_native_arrival_update_equals_numpy(fixed):
+    """The filtering update of the arrival cost, generated C in the kernel and the same
+    CasADi function on the VM, gives the same prior, with held parameters too."""
+    from roboat.model.dynamics import parameter_set
+
+    pset = parameter_set("gains").with_current()
+    priors = []
+    for compiled in (True, False):
+        mhe = NMHE(learn=pset, process_noise=(0, 0, 0, 0.002, 0.002, 0.002), compiled=compiled,
+                   fixed_params=fixed, adaptive_walk=None)
+        rng = np.random.default_rng(4)
+        x = np.array([0.5, -0.2, 0.3, 0.1, 0.0, 0.0])
+        mhe.initialize(np.array([x[0], x[1], x[2], x[5]]))
+        for k in range(25):
+            y = np.array([x[0], x[1], x[2], x[5]]) + rng.normal(0, [0.05, 0.05, 0.07, 0.01])
+            mhe.feedback(y)
+            tau = np.array([8 + 4 * np.sin(k / 3), 2 * np.cos(k / 4), np.sin(k / 5)])
+            mhe.prepare(tau)
+            x = rk4(lambda a, b: cvdm_rhs(a, b, [0.6, 0.5, 1.2], learn="gains"), x, tau, 0.2, 10)
+        priors.append((mhe.solver.p0.copy(), mhe.arrival_covariance))
+    np.testing.assert_allclose(priors[0][0], priors[1][0], rtol=1e-11, atol=1e-11)
+    cov = priors[0][1]
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+    if fixed:  # held parameters are conditioned on: unit weight, uncorrelated
+        np.testing.assert_allclose(cov[6:, :6], 0.0, atol=1e-12)

@@ -43,8 +43,10 @@ def test_defaults_of_an_empty_scenario() -> None:
     assert d.current == (0.0, 0.0) and d.waves is None and d.quadratic_drag is None
     assert (d.thruster_lag, d.reverse_efficiency) == (0.0, 1.0)
     c = sc.controller
-    assert (c.kind, c.dt, c.horizon, c.alpha0, c.learn) == ("lbnmpc", 0.2, 15, 1.0, "alpha")
-    assert (c.weights, c.input_reference, c.freeze_alpha, c.tau_max) == ("tuned", "hold", False, None)  # None: auto from the platform
+    # None: the controller's own default (learn="gains", weights="default", the current learned)
+    assert (c.kind, c.dt, c.horizon, c.alpha0, c.learn) == ("lbnmpc", 0.2, 15, 1.0, None)
+    assert (c.weights, c.input_reference, c.freeze_alpha, c.tau_max) == (None, "hold", False, None)  # None: auto from the platform
+    assert c.estimate_current is None and c.estimator is None
     assert c.process_noise is None and c.area is None and c.speed_limits is None
     assert sc.initial.offset == (0.0, 0.0, 0.0) and sc.plant.dt == 0.01
     ref = sc.build_reference()
@@ -207,8 +209,9 @@ def test_wrong_type_or_out_of_range(data: dict, key: str, got: str) -> None:
 
 def test_messages_say_what_is_allowed() -> None:
     assert "in (0, 0.02]" in _error({"plant": {"dt": 0}})
-    assert '"tuned", "paper"' in _error({"controller": {"weights": 1}})
-    assert "alpha in [0.25, 10]" in _error({"controller": {"alpha0": 50}})
+    assert '"default", "tuned", "paper"' in _error({"controller": {"weights": 1}})
+    assert "alpha in [0.25, 10]" in _error({"controller": {"learn": "alpha", "alpha0": 50}})
+    assert "g_trans in [0.01, 4]" in _error({"controller": {"alpha0": 50}})
     assert "E_min < E_max" in _error({"controller": {"area": [5, 0, 0, 1]}})
     assert ">= plant.dt" in _error({"controller": {"dt": 0.001}})
     assert "must be a table" in _error({"path": 3})
@@ -291,8 +294,9 @@ def test_simulate_with_waves_current_and_lag_is_seeded() -> None:
 def test_simulate_short_lbnmpc_learns() -> None:
     res = simulate({"duration": 6.0, "platform": {"shape": "side_by_side"},
                     "controller": {"horizon": 10}})
-    assert res.completed and res.meta["alpha_names"] == ["alpha"]
-    assert res.alpha.shape == (31, 1) and np.all(np.isfinite(res.alpha))
+    assert res.completed and res.meta["alpha_names"] == ["g_trans", "g_yaw", "yaw_damping_ratio",
+                                                         "current_E", "current_N"]
+    assert res.alpha.shape == (31, 5) and np.all(np.isfinite(res.alpha))
     assert math.isfinite(res.metrics()["mean_error_m"])
 
 

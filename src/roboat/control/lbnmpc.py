@@ -32,10 +32,10 @@ from .native_sample import DONE, PY_ESTIMATE, PY_START, PY_TAU, SAMPLE_COUNTERS,
 from .nmpc import NMPC, Weights
 from .rules import FLOAT
 
-__all__ = ["LBNMPC", "DEFAULT_PROCESS_NOISE"]
+__all__ = ["LBNMPC", "DEFAULT_PROCESS_NOISE", "LEGACY_PROCESS_NOISE", "PRESETS", "oracle_parameters"]
 
-_HAVE_SENT, _FAILURES, _NATIVE, _PYTHON = (SAMPLE_COUNTERS.index(n) for n in (
-    "have_sent", "solver_failures", "native_samples", "python_samples"))
+_HAVE_SENT, _FAILURES, _NATIVE, _PYTHON, _SATURATED = (SAMPLE_COUNTERS.index(n) for n in (
+    "have_sent", "solver_failures", "native_samples", "python_samples", "saturated_run"))
 _VBOUND = rules.GateSettings._fields.index("velocity_bound")
 _PLANNED, _REGRID, _NEW_PLAN = range(3)
 _UNPLANNED_WARN = 3  # consecutive samples off the plan's clock before saying so
@@ -60,11 +60,64 @@ def _scaled_bounds(pset: ParameterSet, n_hulls: int) -> ParameterSet:
     return replace(pset, upper=up)
 
 
-DEFAULT_PROCESS_NOISE = (0.0, 0.0, 0.0, 0.02, 0.02, 0.02)
-"""Per-sample sigma of the NMHE's process noise on (E, N, psi, u, v, r): lets a model that
-one alpha cannot make exact (multi-hull platforms) fit the data without biasing the state
-estimate. Measured (4 shapes x 2 seeds, one lap): noise on the velocities alone gives the
-same accuracy as adding 0.005 on the pose (0.0341 vs 0.0340 m) with a 3x smaller NMHE QP."""
+DEFAULT_PROCESS_NOISE = (0.0, 0.0, 0.0, 0.001, 0.001, 0.001)
+"""Per-sample sigma of the NMHE's process noise on (E, N, psi, u, v, r). The default
+model (``learn="gains"``) is exact for any platform of identical hulls, so this only
+covers what no model has (integration error, waves, thruster lag): measured over the
+paper's shapes, unseen platforms, currents, waves up to 3 N per hull, 0.2 s thruster lag
+and quadratic drag, 0.001 beats 0.002, 0.005 and 0.01 everywhere (issue 13). The alpha
+model, which cannot be exact, needs more (:data:`LEGACY_PROCESS_NOISE`)."""
+LEGACY_PROCESS_NOISE = (0.0, 0.0, 0.0, 0.02, 0.02, 0.02)
+"""The process noise of the one-alpha default before issue 13 (lets a model that one alpha
+cannot make exact fit the data without biasing the state estimate)."""
+DEFAULT_MHE_HORIZON = 10
+"""The default NMHE window (intervals) with the carried-forward arrival cost (measured, 4
+paper shapes + 10 unseen cases + 6 currents x 3 seeds: 10 vs 15 changes the mean error by
++1..3 %, the L3 recovery after an unlatch 6.0 -> 2.0 s)."""
+DEFAULT_LEARN = "gains"
+"""The default learned parameter set (exact for platforms of identical hulls)."""
+CURRENT_ARRIVAL_VAR = 2.5e-3
+"""Initial variance of the learned current ((m/s)^2, sigma 0.05 m/s) with the propagated
+arrival cost."""
+
+PRESETS: dict[str, dict[str, object]] = {
+    "default": {},
+    "paper": {"learn": "alpha", "weights": "paper", "input_reference": "zero",
+              "process_noise": None, "arrival": "fixed", "estimate_current": False,
+              "mhe_horizon": None},
+    "legacy": {"learn": "alpha", "weights": "tuned", "process_noise": LEGACY_PROCESS_NOISE,
+               "arrival": "fixed", "estimate_current": False, "mhe_horizon": None},
+}
+"""Named configurations of :class:`LBNMPC` (:meth:`LBNMPC.preset`). ``default``: the
+defaults. ``paper``: the formulation of Kayacan et al. as printed: one alpha, weights
+(26), tau_ref = 0, the exact-model NMHE with the fixed arrival cost (eq. 22), no current.
+``legacy``: the default before issue 13 (one alpha, ``tuned`` weights, process noise 0.02,
+fixed arrival cost)."""
+
+
+def oracle_parameters(platform: Platform, learn: "str | ParameterSet" = DEFAULT_LEARN,
+                      current: Sequence[float] | None = None) -> np.ndarray:
+    """The truth plant's values of the learned parameters of ``platform`` (the oracle):
+    for ``gains`` ``[1/k, 1/k_yaw_inertia, k_yaw_damping/k_yaw_inertia]``, for
+    ``mass_damping`` ``[k, k_yaw_inertia, k_yaw_damping]`` with ``k = M_p11/m11`` (the hull
+    count), ``k_yaw_inertia = M_p33/m33``, ``k_yaw_damping = D_p33/zeta_r``; followed by
+    ``current`` ``[E, N]`` when given. The alpha sets cannot represent a platform exactly
+    and have no such values (ValueError)."""
+    from ..model.dynamics import parameter_set
+
+    pset = parameter_set(learn)
+    M, D, h = platform.mass_matrix, platform.damping_matrix, platform.hull
+    k, kmy, kdy = M[0, 0] / h.m11, M[2, 2] / h.m33, D[2, 2] / h.zeta_r
+    if pset.name == "gains":
+        p = [1.0 / k, 1.0 / kmy, kdy / kmy]
+    elif pset.name == "mass_damping":
+        p = [k, kmy, kdy]
+    else:
+        raise ValueError(f"learn={pset.name!r} cannot represent a platform exactly: no oracle values "
+                         "(use 'gains' or 'mass_damping')")
+    if current is not None:
+        p += [float(current[0]), float(current[1])]
+    return np.asarray(p, dtype=float)
 
 
 def _as_time(t: object) -> float:
@@ -111,9 +164,11 @@ class LBNMPC:
     horizon : int
         N for both estimator and controller (15).
     learn : str
-        Learned parameter set: ``"alpha"`` (the paper: A = diag(1/a, 1/a, 1/a^2)),
-        ``"alpha_trans_yaw"`` (one alpha for translation, one for yaw) or
-        ``"mass_damping"`` (hull-count factor plus separate yaw inertia and damping factors).
+        Learned parameter set: ``"gains"`` (default: the translational and yaw input gains
+        and the yaw damping ratio, exact for any platform of identical hulls and linear in
+        the data), ``"mass_damping"`` (the same model by the hull-count factor and the yaw
+        inertia and damping factors), ``"alpha"`` (the paper: A = diag(1/a, 1/a, 1/a^2)) or
+        ``"alpha_trans_yaw"`` (one alpha for translation, one for yaw).
         ``Command.alpha`` holds the learned values in the order of :attr:`param_names`
         (with ``estimate_current`` the last two are the current's E and N components).
     alpha0 : float or sequence
@@ -121,7 +176,7 @@ class LBNMPC:
     freeze_alpha : bool
         Keep the parameters at ``alpha0`` (the no-learning comparison).
     weights : str or Weights
-        NMPC weights preset (``"tuned"``, ``"paper"``) or explicit.
+        NMPC weights preset (``"default"``, ``"tuned"``, ``"paper"``) or explicit.
     input_reference : {"hold", "zero"}
         NMPC input reference (``"zero"`` is the paper's literal cost).
     sigma : sequence of 4 float
@@ -140,9 +195,12 @@ class LBNMPC:
     integrator_steps : int
         RK4 steps per sample interval in both models.
     alpha_arrival_var : float or sequence, optional
-        NMHE arrival variance of the learned parameters (paper: 0.25).
-    mhe_horizon : int, optional
-        NMHE window length if different from ``horizon``.
+        NMHE arrival variance of the learned parameters (paper: 0.25); with the propagated
+        arrival cost the initial variance (default: the parameter set's).
+    mhe_horizon : int, "default" or None
+        NMHE window length (intervals). ``"default"``: :data:`DEFAULT_MHE_HORIZON` (10 with
+        the propagated arrival cost, which carries the older samples); None: ``horizon``
+        (the paper; the ``paper`` and ``legacy`` presets).
     param_filter : float
         Time constant (s) of a first-order filter on the learned parameters before they
         reach the NMPC (0: none, the paper). The NMHE's own estimate is not changed. A
@@ -152,10 +210,22 @@ class LBNMPC:
         (:mod:`roboat.control.fdi`) and allocate around it once found.
     estimate_current : bool
         Learn the water current [E, N] with the model parameters (offset-free tracking
-        in a current); the NMPC predicts with it.
-    current_arrival_var : float
-        NMHE arrival variance of the current per sample ((m/s)^2): how fast the estimate
-        follows a change.
+        in a current; default); the NMPC predicts with it.
+    current_arrival_var : float, optional
+        NMHE arrival variance of the current ((m/s)^2): with the propagated arrival cost
+        the initial one (default :data:`CURRENT_ARRIVAL_VAR`), with the fixed one the
+        per-sample one (default 1e-4), how fast the estimate follows a change.
+    current_walk : float, optional
+        Per-sample random walk of the current (m/s) of the propagated arrival cost
+        (default :data:`roboat.model.dynamics.CURRENT_WALK`).
+    arrival : {"propagated", "fixed"}
+        The NMHE's arrival cost (:class:`roboat.control.mhe.NMHE`): carried forward by the
+        filtering update with a random walk on the parameters (default), or the paper's
+        fixed weight (eq. 22).
+    estimator : {"nmhe", "ekf"}
+        The state and parameter estimator: the NMHE (default) or its classical peer, an
+        extended Kalman filter with the parameters as augmented states and the same noise
+        model (:class:`roboat.control.ekf.EKF`; it runs in Python: no native sample).
     compiled : bool
         Native preparation kernels (generated C, compiled once and cached); False uses
         the CasADi virtual machine (same results, slower).
@@ -167,19 +237,20 @@ class LBNMPC:
     """
 
     def __init__(self, platform: Platform, reference: Reference, *, dt: float = 0.2,
-                 horizon: int = 15, learn: "str | ParameterSet" = "alpha",
+                 horizon: int = 15, learn: "str | ParameterSet" = DEFAULT_LEARN,
                  alpha0: float | Sequence[float] | None = None, freeze_alpha: bool = False,
-                 weights: str | Weights = "tuned", input_reference: str = "hold",
+                 weights: str | Weights = "default", input_reference: str = "hold",
                  sigma: Sequence[float] = PAPER_SIGMA,
                  process_noise: Sequence[float] | None | str = "default",
                  tau_max: float | Sequence[float] | str = "auto",
                  area: Sequence[float] | None = None,
                  speed_limits: Sequence[float] | None = None, integrator_steps: int = 1,
                  alpha_arrival_var: Sequence[float] | float | None = None,
-                 compiled: bool = True, mhe_horizon: int | None = None,
-                 estimate_current: bool = False, current_arrival_var: float = 1e-4,
+                 compiled: bool = True, mhe_horizon: "int | str | None" = "default",
+                 estimate_current: bool = True, current_arrival_var: float | None = None,
                  detect_failures: bool = True, param_filter: float = 0.0,
-                 native_sample: bool = True):
+                 native_sample: bool = True, arrival: str = "propagated",
+                 current_walk: float | None = None, estimator: str = "nmhe"):
         if not isinstance(platform, Platform):
             raise TypeError(f"platform must be a roboat Platform (got {type(platform).__name__})")
         if not hasattr(reference, "sample"):
@@ -196,10 +267,19 @@ class LBNMPC:
         if (isinstance(integrator_steps, bool) or not isinstance(integrator_steps, (int, np.integer))
                 or integrator_steps < 1):
             raise ValueError(f"integrator_steps must be an integer >= 1 (got {integrator_steps!r})")
+        if estimator not in ("nmhe", "ekf"):
+            raise ValueError(f"estimator must be 'nmhe' or 'ekf' (got {estimator!r})")
+        if arrival not in ("propagated", "fixed"):
+            raise ValueError(f"arrival must be 'propagated' or 'fixed' (got {arrival!r})")
+        if current_arrival_var is None:
+            current_arrival_var = CURRENT_ARRIVAL_VAR if arrival == "propagated" else 1e-4
         if not (isinstance(current_arrival_var, (int, float)) and not isinstance(current_arrival_var, bool)
                 and math.isfinite(current_arrival_var) and current_arrival_var > 0):
-            raise ValueError(f"current_arrival_var must be a number > 0 ((m/s)^2 per sample) "
+            raise ValueError(f"current_arrival_var must be a number > 0 ((m/s)^2) "
                              f"(got {current_arrival_var!r})")
+        if current_walk is not None and (isinstance(current_walk, bool) or not isinstance(current_walk, (int, float))
+                                         or not math.isfinite(current_walk) or current_walk < 0):
+            raise ValueError(f"current_walk must be a number >= 0 (m/s per sample) (got {current_walk!r})")
         self.platform = platform
         self._reference = reference
         self.dt = float(dt)
@@ -222,30 +302,46 @@ class LBNMPC:
                 tm = np.zeros(0)
             if tm.shape not in ((), (3,)):
                 raise ValueError(f"tau_max must be 'auto', a number or 3 numbers (got {tau_max!r})")
-        arrival = None
+        arrival_var = None
         if alpha_arrival_var is not None:
             try:
-                arrival = np.atleast_1d(np.asarray(alpha_arrival_var, dtype=float)).ravel()
+                arrival_var = np.atleast_1d(np.asarray(alpha_arrival_var, dtype=float)).ravel()
             except (TypeError, ValueError):
-                arrival = np.zeros(0)
-            if arrival.size == 1:
-                arrival = np.full(pset.n_model, arrival[0])
-            if arrival.size != pset.n_model or not np.all(arrival > 0) or not np.all(np.isfinite(arrival)):
+                arrival_var = np.zeros(0)
+            if arrival_var.size == 1:
+                arrival_var = np.full(pset.n_model, arrival_var[0])
+            if (arrival_var.size != pset.n_model or not np.all(arrival_var > 0)
+                    or not np.all(np.isfinite(arrival_var))):
                 raise ValueError(f"alpha_arrival_var must be a number or {pset.n_model} numbers > 0 "
                                  f"for {', '.join(pset.names[:pset.n_model])} (got {alpha_arrival_var!r})")
             if estimate_current:
-                arrival = np.concatenate([arrival, [current_arrival_var, current_arrival_var]])
+                arrival_var = np.concatenate([arrival_var, [current_arrival_var, current_arrival_var]])
         if estimate_current:
-            pset = pset.with_current(arrival_var=current_arrival_var)
+            from ..model.dynamics import CURRENT_WALK
+
+            pset = pset.with_current(arrival_var=current_arrival_var,
+                                     walk=CURRENT_WALK if current_walk is None else float(current_walk))
         learn = pset  # type: ignore[assignment]
         p_init = None if alpha0 is None else np.atleast_1d(np.asarray(alpha0, dtype=float))
         if p_init is not None and estimate_current and p_init.size == pset.n_model:
             p_init = np.concatenate([p_init, [0.0, 0.0]])
-        self.mhe = NMHE(platform.hull, N=horizon if mhe_horizon is None else mhe_horizon, Ts=dt, learn=learn, sigma=sigma,
-                        process_noise=process_noise, p_init=p_init, fixed_params=freeze_alpha,
-                        integrator_steps=integrator_steps,
-                        param_arrival_var=arrival,
-                        compiled=compiled)
+        self.estimator = estimator
+        if isinstance(mhe_horizon, str):
+            if mhe_horizon != "default":
+                raise ValueError(f"mhe_horizon must be 'default', None or an integer >= 1 (got {mhe_horizon!r})")
+            mhe_horizon = DEFAULT_MHE_HORIZON if arrival == "propagated" else None
+        if estimator == "ekf":
+            from .ekf import EKF
+
+            self.mhe = EKF(platform.hull, N=horizon if mhe_horizon is None else mhe_horizon, Ts=dt,
+                           learn=learn, sigma=sigma, process_noise=process_noise, p_init=p_init,
+                           fixed_params=freeze_alpha, integrator_steps=integrator_steps,
+                           param_arrival_var=arrival_var)
+        else:
+            self.mhe = NMHE(platform.hull, N=horizon if mhe_horizon is None else mhe_horizon, Ts=dt,
+                            learn=learn, sigma=sigma, process_noise=process_noise, p_init=p_init,
+                            fixed_params=freeze_alpha, integrator_steps=integrator_steps,
+                            param_arrival_var=arrival_var, compiled=compiled, arrival=arrival)
         self.mpc = NMPC(platform.hull, N=horizon, Ts=dt, learn=learn, weights=weights,
                         input_reference=input_reference, tau_max=tau_max, area=area,
                         speed_limits=speed_limits, integrator_steps=integrator_steps,
@@ -265,7 +361,11 @@ class LBNMPC:
         """One entry per thruster found failed: sample time ``t``, ``thruster`` index and its
         stable ``name`` (``h<id>_f<k>``)."""
         self.param_names = self.mhe.pset.names
-        self.counters = np.zeros(4, dtype=np.int64)
+        self._param_var0 = np.diag(self.mhe.initial_covariance)[6:].copy()
+        self.mpc_restarts = 0
+        """Cold restarts of the NMPC by the saturation watchdog
+        (:data:`~roboat.control.rules.SATURATED_RESTART`)."""
+        self.counters = np.zeros(len(SAMPLE_COUNTERS), dtype=np.int64)
         """This controller's counters (:data:`~roboat.control.native_sample.SAMPLE_COUNTERS`:
         a command was sent, solver failures, samples done natively, samples done in Python),
         the one place both executions of a sample update them."""
@@ -286,20 +386,30 @@ class LBNMPC:
         self.last: Command | None = None
         self._prep_times = (0.0, 0.0, 0.0)  # mhe, nmpc, whole preparation before this sample
         self._fast: NativeSample | None = None
-        if compiled and native_sample:
+        if compiled and native_sample and estimator == "nmhe":
             ms, cs = self.mhe.solver, self.mpc.solver
             if hasattr(ms, "kernel") and hasattr(cs, "kernel") and not self.mpc.soft_bounds:
                 try:
+                    m = self.mhe
                     self._fast = NativeSample(
-                        ms.kernel, cs.kernel, settings=self.mhe.settings_array,
-                        w_meas=self.mhe.w_meas, gate_counters=self.mhe.counters,
-                        q_run=self.mpc.q_run, tau_sent=self._tau_sent, counters=self.counters,
-                        allocator=self._allocator)
+                        ms.kernel, cs.kernel, settings=m.settings_array, w_meas=m.w_meas,
+                        gate_counters=m.counters, filter_state=m.filter_state, walk=m.walk_array,
+                        walk_settings=m.walk_settings, arrival=m.arrival == "propagated",
+                        q_run=self.mpc.q_run, p_model=self.mpc.p_model, tau_sent=self._tau_sent,
+                        counters=self.counters, allocator=self._allocator)
                 except KernelUnavailable as exc:  # the kernels stay native; the sample runs in Python
                     warnings.warn(f"roboat: the native LB-NMPC sample is unavailable ({exc}); samples "
                                   "run in Python on the compiled kernels (slower, same results)",
                                   RuntimeWarning, stacklevel=2)
 
+
+    @classmethod
+    def preset(cls, name: str, platform: Platform, reference: Reference, **overrides: object) -> "LBNMPC":
+        """An LB-NMPC of a named configuration (:data:`PRESETS`: ``default``, ``paper``,
+        ``legacy``), with ``overrides`` on top."""
+        if name not in PRESETS:
+            raise ValueError(f"preset must be one of {', '.join(PRESETS)} (got {name!r})")
+        return cls(platform, reference, **{**PRESETS[name], **overrides})  # type: ignore[arg-type]
 
     # ------------------------------------------------------------------ state
     @property
@@ -376,10 +486,8 @@ class LBNMPC:
             tm = _auto_tau_max(platform)
             self.mpc.tau_max = tm
             self.mpc.solver.lbu, self.mpc.solver.ubu = -tm, tm
-        if not self.mhe.fixed_params:  # and so does alpha's upper bound
-            pset = _scaled_bounds(self.mhe.pset, platform.n_hulls)
-            nm = pset.n_model
-            self.mhe.solver.ubx0[6:6 + nm] = np.maximum(self.mhe.solver.ubx0[6:6 + nm], pset.upper[:nm])
+        pset = _scaled_bounds(self.mhe.pset, platform.n_hulls)  # and so does alpha's upper bound
+        self.mhe.widen_upper_bounds(pset.upper[:pset.n_model])
         self._monitor = ThrusterMonitor(platform.B)
         self._f_prev = None
         self.counters[_HAVE_SENT] = 0
@@ -388,18 +496,15 @@ class LBNMPC:
             self.allocator = self.allocator.without_thruster(names.index(name))
         if self._started and np.any(delta != 0.0):
             # the estimator's window and the plan describe the old CM: move them with it
-            for s in (self.mhe.solver, self.mpc.solver):
-                s.iterate()
-                psi = s.x[:, 2]
-                s.x[:, 0] += np.cos(psi) * delta[0] - np.sin(psi) * delta[1]
-                s.x[:, 1] += np.sin(psi) * delta[0] + np.cos(psi) * delta[1]
-            m = self.mhe.solver
-            psi = m.x[:, 2]
-            m.p[:, 0] += np.cos(psi) * delta[0] - np.sin(psi) * delta[1]
-            m.p[:, 1] += np.sin(psi) * delta[0] + np.cos(psi) * delta[1]
-            m.p0[:6] = m.x[0, :6] if m.p0.size >= 6 else m.p0[:6]
-            m.prepare()
-            self.mpc.solver.prepare()
+            self.mhe.shift_origin(delta)
+            self.mpc.shift_origin(delta)
+        if self._started and not self.mhe.fixed_params and self.mhe.arrival != "fixed":
+            # what was learned is about the old platform: the parameters' (and the current's,
+            # whose evidence is shared with the old model) variance returns to at least the
+            # initial one (the carried-forward arrival cost would hold the old values;
+            # measured, L3 unlatching a hull at 30 s: recovery 6.6 -> 5.0 s)
+            var = np.diag(self.mhe.arrival_covariance)[6:].copy()
+            self.mhe.reset_parameter_prior(np.maximum(var, self._param_var0))
 
     def fail_thruster(self, index: int) -> None:
         """Thruster ``index`` (0-based over the platform) is known to have failed: it is
@@ -618,6 +723,7 @@ class LBNMPC:
                           "feedback": fb, "mhe_prepare": m_pr, "nmpc_prepare": c_pr,
                           "mhe": m_fb + m_pr, "nmpc": c_fb + c_pr})
         self.last = cmd
+        self._watchdog()
         self._ref_prefetch(self._plan_time(self._k + 1 + self.mpc.N))  # off the latency path
         t2 = time.perf_counter()
         cmd.timing["prepare"] = m_pr + c_pr + (t2 - t1)
@@ -654,10 +760,22 @@ class LBNMPC:
             tau = self.mpc.feedback(x_hat, self._p_ctrl)
         else:
             tau = self.mpc.feedback(x_hat, p_hat)
-        if rules.solver_failed(self.mhe.solver.info.ok, self.mpc.solver.n_failures == fail_before, FLOAT):
+        if rules.solver_failed(self.mhe.ok, self.mpc.solver.n_failures == fail_before, FLOAT):
             # a QP failed: the estimate, or the shifted previous plan's first input, is used
             self.counters[_FAILURES] += 1
+        self.counters[_SATURATED] = rules.saturated_run(tau.tolist(), self.mpc.solver.ubu.tolist(),
+                                                        int(self.counters[_SATURATED]), FLOAT)
         return tau
+
+    def _watchdog(self) -> None:
+        """After a sample: restart the NMPC cold when its first input has been at the bound
+        on every axis for :data:`~roboat.control.rules.SATURATED_RESTART` samples."""
+        if self.counters[_SATURATED] < rules.SATURATED_RESTART or self.last is None:
+            return
+        self.counters[_SATURATED] = 0
+        self.mpc_restarts += 1
+        xr = self.reference.sample(self.planned_time, self.mpc.N, self.dt)
+        self.mpc.initialize(self.last.x_hat, self.mpc.p_model.copy(), xr)
 
     def prepare(self) -> None:
         """Shift both horizons and linearise them for the next sample (once per sample: a
@@ -684,6 +802,7 @@ class LBNMPC:
             rc = fast.prepare()
             if rc:
                 raise RuntimeError(f"RTI kernel failed in preparation (code {rc})")
+            self._watchdog()
             self._prep_times = (float(fast.times[3]), float(fast.times[4]), time.perf_counter() - t0)
             return
         self.mhe.prepare(self._tau_sent)
@@ -694,6 +813,7 @@ class LBNMPC:
             xr = self.reference.sample(t_next, self.mpc.N, self.dt)
             self.mpc.prepare(xr, self._tau_sent)
             self._reference_changed = False
+        self._watchdog()
         t2 = time.perf_counter()
         self._prep_times = (t1 - t0, t2 - t1, t2 - t0)
 

@@ -25,10 +25,19 @@ from ..model.vessel import ROBOAT_HULL, Hull
 from ..ocp.problem import LsqOcp
 from ..ocp.rti import RtiSolver
 from . import rules
+from .gating import GatedEstimator
 from .rules import (DROPPED, FLOAT, MHE_STAGE, MISSING_RUN, REJECTED, REJECTED_RUN, SAMPLES,
-                    TAU_CORRECTIONS, GateSettings)
+                    TAU_CORRECTIONS)
 
-__all__ = ["NMHE", "PAPER_ARRIVAL_VAR", "PAPER_SIGMA"]
+__all__ = ["NMHE", "PAPER_ARRIVAL_VAR", "PAPER_SIGMA", "DEFAULT_ADAPTIVE_WALK"]
+
+DEFAULT_ADAPTIVE_WALK = (1.6, 10.0, 0.05, 0.005)
+"""``(threshold, samples, rel_gain, abs_gain)`` of the innovation-driven random walk (see
+:class:`NMHE`): the parameters' walk grows when the mean normalised innovation (1 when the
+model fits) averaged over ``samples`` exceeds ``threshold``, by ``rel_gain`` (relative, model
+parameters) and ``abs_gain`` (m/s, the current) per unit of excess. Measured (L3, events
+at 30 s): recovery (error < 0.1 m for 5 s) after an unlatch 11.6 -> 6.4 s, after a current
+change of 0.036 m/s 14.2 -> 7.0 s; no change in steady runs (the statistic stays ~1.1)."""
 
 PAPER_SIGMA = (0.05, 0.05, 0.07, 0.01)
 """Measurement sigma of E, N, psi, r (eq. 21, in SI units)."""
@@ -37,10 +46,9 @@ PAPER_ARRIVAL_VAR = (10.0, 10.0, 6.28, 1.0, 1.0, 10.0)
 parameter set)."""
 
 _NY = 4  # measured rows: E, N, psi, r
-_SET = GateSettings._fields
 
 
-class NMHE:
+class NMHE(GatedEstimator):
     """Moving-horizon estimator of ``x`` and the learned parameters ``p``.
 
     Parameters
@@ -76,6 +84,24 @@ class NMHE:
         implausible (10, 10 and 50 sigma of the paper's sensors).
     resync_after : int
         Consecutive rejections after which measurements are trusted again.
+    arrival : {"propagated", "fixed"}
+        ``"propagated"`` (default): the arrival cost is carried forward each sample by the
+        filtering (EKF-type) update (:func:`roboat.ocp.rti_functions.arrival_function`):
+        the interval leaving the window is marginalised out, so the information of every
+        past sample is kept (a full covariance of state and parameters), and the
+        parameters follow a random walk (the parameter set's ``walk_rel``/``walk_abs``);
+        the arrival variances are then the initial ones. ``"fixed"``: the paper's (eq. 22):
+        the smoothed estimate of the new window start with the constant diagonal weight.
+    adaptive_walk : (threshold, samples, rel_gain, abs_gain) or None
+        With the propagated arrival cost: the parameters' random walk chosen from the data.
+        Each sample the newest measurement's normalised innovation (over the channels used,
+        at most 50) updates a running mean over ``samples`` (:attr:`innovation`); while it
+        exceeds ``threshold`` the walk of each model parameter gets ``(rel_gain * excess)^2``
+        more relative variance and the current's ``(abs_gain * excess)^2`` more absolute
+        variance per sample: the estimate follows a change the model cannot explain (a
+        payload, a current that changes) and stays put while the model fits
+        (:func:`~roboat.control.rules.innovation_level`, :func:`~roboat.control.rules.arrival_walk`).
+        Default :data:`DEFAULT_ADAPTIVE_WALK`; None: the fixed walk.
     """
 
     def __init__(self, hull: Hull = ROBOAT_HULL, N: int = 15, Ts: float = 0.2,
@@ -85,11 +111,25 @@ class NMHE:
                  p_init: Sequence[float] | None = None, fixed_params: bool = False,
                  integrator_steps: int = 1, param_arrival_var: Sequence[float] | None = None,
                  compiled: bool = True, outlier_gate: float = 0.5, heading_gate: float = 0.7,
-                 yaw_rate_gate: float = 0.5, resync_after: int = 5):
+                 yaw_rate_gate: float = 0.5, resync_after: int = 5, arrival: str = "propagated",
+                 adaptive_walk: Sequence[float] | None = DEFAULT_ADAPTIVE_WALK):
         if int(N) != N or N < 1:
             raise ValueError(f"NMHE horizon N must be an integer >= 1 (got {N!r})")
         if not Ts > 0:
             raise ValueError(f"NMHE Ts must be > 0 s (got {Ts!r})")
+        if arrival not in ("propagated", "fixed"):
+            raise ValueError(f"arrival must be 'propagated' or 'fixed' (got {arrival!r})")
+        self.arrival = arrival
+        if adaptive_walk is not None:
+            try:
+                aw = tuple(float(v) for v in adaptive_walk)
+            except (TypeError, ValueError):
+                aw = ()
+            if len(aw) != 4 or not all(math.isfinite(v) and v >= 0 for v in aw) or aw[1] < 1:
+                raise ValueError("adaptive_walk must be (threshold, samples >= 1, rel_gain, abs_gain), "
+                                 f"finite numbers >= 0 (got {adaptive_walk!r})")
+            adaptive_walk = aw
+        self.adaptive_walk = adaptive_walk if arrival == "propagated" else None
         self.pset = parameter_set(learn)
         self.hull, self.N, self.Ts = hull, int(N), float(Ts)
         npar = self.pset.n
@@ -133,59 +173,17 @@ class NMHE:
         if self.process_noise is not None:
             s.lbu = -10 * self.process_noise[self._w_idx]
             s.ubu = 10 * self.process_noise[self._w_idx]
-        self.counters = np.zeros(len(rules.GATE_COUNTERS), dtype=np.int64)
-        """The estimator's counters (:data:`~roboat.control.rules.GATE_COUNTERS`), in the one
-        place both executions of a sample update them."""
-        self.settings_array = np.array(GateSettings(Ts=self.Ts), dtype=float)
-        """The gating settings (:class:`~roboat.control.rules.GateSettings` order), read by
-        both executions of a sample; change them through :attr:`gates` and
-        :attr:`resync_after`."""
-        self.gates = (outlier_gate, heading_gate, yaw_rate_gate)
-        self.resync_after = resync_after
-
-    # ------------------------------------------------------------------ gating settings
-    @property
-    def settings(self) -> GateSettings:
-        """What the estimator accepts as a measurement."""
-        return GateSettings(*self.settings_array.tolist())
-
-    @property
-    def gates(self) -> tuple[float, float, float]:
-        """Innovation gates (position m, heading rad, yaw rate rad/s)."""
-        s = self.settings
-        return float(s.position_gate), float(s.heading_gate), float(s.yaw_rate_gate)
-
-    @gates.setter
-    def gates(self, value: Sequence[float]) -> None:
-        try:
-            g = tuple(float(v) for v in value)
-        except (TypeError, ValueError):
-            g = ()
-        if len(g) != 3 or not all(math.isfinite(v) and v > 0 for v in g):
-            raise ValueError(f"outlier_gate, heading_gate and yaw_rate_gate must be 3 numbers > 0 (got {value!r})")
-        self.settings_array[[_SET.index(n) for n in ("position_gate", "heading_gate", "yaw_rate_gate")]] = g
-
-    @property
-    def resync_after(self) -> int:
-        """Consecutive rejections after which measurements are trusted again."""
-        return int(self.settings.resync_after)
-
-    @resync_after.setter
-    def resync_after(self, value: int) -> None:
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer)) or int(value) != value or value < 1:
-            raise ValueError(f"resync_after must be an integer >= 1 (got {value!r})")
-        self.settings_array[_SET.index("resync_after")] = int(value)
-
-    # ------------------------------------------------------------------ counters
-    def _counter(i: int, doc: str):  # type: ignore[misc]
-        return property(lambda self: int(self.counters[i]), doc=doc)
-
-    n_samples = _counter(SAMPLES, "Samples fused so far.")
-    dropped_measurements = _counter(DROPPED, "Samples whose pose measurement was missing or rejected.")
-    rejected_measurements = _counter(REJECTED, "Measurements rejected as implausible by the gates.")
-    tau_corrections = _counter(TAU_CORRECTIONS, "Intervals re-linearised with a measured force that "
-                                                "differed from the one sent.")
-    del _counter
+        self._init_gate(self.Ts, (outlier_gate, heading_gate, yaw_rate_gate), resync_after)
+        self.filter_state = np.array([1.0])
+        """The running innovation level (:attr:`innovation`), updated by both executions."""
+        qa, qr = self._walk_variances()
+        ga, gr = self._adaptive_gains()
+        self.walk_array = np.concatenate([qa, qr, ga, gr])
+        """The base random walk (variances, relative sigmas) and the adaptive gains per
+        component, read by both executions (:func:`~roboat.control.rules.arrival_walk`)."""
+        aw = self.adaptive_walk
+        self.walk_settings = np.array([0.0 if aw is None else aw[0], 0.0 if aw is None else aw[1]])
+        """``(threshold, samples)`` of the adaptive walk (samples 0: off)."""
 
     # ------------------------------------------------------------------ model
     def _build(self, steps: int) -> LsqOcp:
@@ -210,10 +208,15 @@ class NMHE:
             res_stage = res
         r = ca.Function("mhe_r", [z, w, p], [res_stage])
         rN = ca.Function("mhe_rN", [z, p], [res])
-        p0 = ca.SX.sym("p0", 2 * nz)
-        r0 = ca.Function("mhe_r0", [z, p0], [p0[nz:] * (z - p0[:nz])])
+        # arrival residual W (z - m), p0 = [m, W (row-major), q_abs, q_rel]: W is diagonal
+        # (fixed) or the inverse factor of the carried-forward covariance (lower triangular)
+        n_p0 = nz * (nz + 3)
+        p0 = ca.SX.sym("p0", n_p0)
+        Wm = ca.reshape(p0[nz:nz + nz * nz], nz, nz).T
+        r0 = ca.Function("mhe_r0", [z, p0], [ca.mtimes(Wm, z - p0[:nz])])
         return LsqOcp(nx=nz, nu=nw, N=self.N, n_p=MHE_STAGE.n, dynamics=F, stage_residual=r,
-                      terminal_residual=rN, initial_residual=r0, n_p0=2 * nz,
+                      terminal_residual=rN, initial_residual=r0, n_p0=n_p0,
+                      arrival=self.arrival == "propagated",
                       x0_fixed=False, name="mhe")
 
     # ------------------------------------------------------------------ API
@@ -239,8 +242,96 @@ class NMHE:
         s.p[:] = 0.0
         s.p[:, MHE_STAGE.y] = rules.measurement(z0)
         s.p[-1, MHE_STAGE.w] = self.w_meas  # the newest sample is linearised as measured
-        s.p0 = np.concatenate([z0, self.w_arrival])
+        s.p0 = np.concatenate([z0, np.diag(self.w_arrival).ravel(), *self._walk_variances()])
         self.counters[[SAMPLES, REJECTED_RUN, MISSING_RUN]] = 0
+        self.filter_state[0] = 1.0
+        s.prepare()
+
+    def _walk_variances(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(q_abs, q_rel)`` of the carried-forward arrival cost: per-sample variance added
+        (``q_abs + (q_rel * value)^2``), the parameters' random walk; the states have their
+        process noise in the window."""
+        rel, ab = self.pset.walk
+        q_abs, q_rel = np.zeros(self.nz), np.zeros(self.nz)
+        q_abs[6:], q_rel[6:] = ab ** 2, rel
+        return q_abs, q_rel
+
+    def _adaptive_gains(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-component gains ``(g_abs, g_rel)`` of the innovation-driven walk (zero for the
+        states; ``rel_gain`` for the model parameters, ``abs_gain`` for the current)."""
+        ga, gr = np.zeros(self.nz), np.zeros(self.nz)
+        if self.adaptive_walk is not None:
+            nm = self.pset.n_model
+            gr[6:6 + nm] = self.adaptive_walk[2]
+            ga[6 + nm:] = self.adaptive_walk[3]
+        return ga, gr
+
+    @property
+    def initial_covariance(self) -> np.ndarray:
+        """The arrival covariance before any data (diagonal: eq. 22's state variances and
+        the parameters' initial ones)."""
+        return np.diag(1.0 / self.w_arrival ** 2)
+
+    @property
+    def ok(self) -> bool:
+        """Whether the last feedback's QP succeeded."""
+        return bool(self.solver.info.ok)
+
+    @property
+    def parameter_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The learned parameters' bounds as applied now."""
+        s = self.solver
+        return s.lbx0[6:].copy(), s.ubx0[6:].copy()
+
+    def widen_upper_bounds(self, upper: Sequence[float]) -> None:
+        """Raise the upper bounds of the first ``len(upper)`` parameters to at least ``upper``
+        (a bigger platform); held parameters keep their bounds."""
+        if self.fixed_params:
+            return
+        u = np.asarray(upper, dtype=float)
+        s = self.solver
+        s.ubx0[6:6 + u.size] = np.maximum(s.ubx0[6:6 + u.size], u)
+
+    def shift_origin(self, delta: np.ndarray) -> None:
+        """The body-frame origin (the CM) moved by ``delta`` (m): move the window, its data
+        and its arrival prior with it."""
+        s = self.solver
+        s.iterate()
+        c, sn = np.cos(s.x[:, 2]), np.sin(s.x[:, 2])
+        dE, dN = c * delta[0] - sn * delta[1], sn * delta[0] + c * delta[1]
+        s.x[:, 0] += dE
+        s.x[:, 1] += dN
+        s.p[:, MHE_STAGE.y.start] += dE
+        s.p[:, MHE_STAGE.y.start + 1] += dN
+        s.p0[:6] = s.x[0, :6]
+        s.prepare()
+
+    @property
+    def innovation(self) -> float:
+        """The running mean of the normalised innovation (about 1 while the model fits)."""
+        return float(self.filter_state[0])
+
+    @property
+    def arrival_covariance(self) -> np.ndarray:
+        """The covariance of the arrival prior at the window start, ``(W' W)^-1``."""
+        nz = self.nz
+        W = self.solver.p0[nz:nz + nz * nz].reshape(nz, nz)
+        return np.linalg.inv(W.T @ W)
+
+    def reset_parameter_prior(self, variance: Sequence[float] | None = None) -> None:
+        """Forget what was learned about the parameters (the platform changed): their
+        arrival variance returns to ``variance`` (default: the initial one) and their
+        correlation with the state is dropped. Takes effect at once (re-linearised)."""
+        s = self.solver
+        s.iterate()
+        nz = self.nz
+        var = (1.0 / self.w_arrival[6:] ** 2) if variance is None else np.asarray(variance, float)
+        P = self.arrival_covariance
+        P[6:, :] = 0.0
+        P[:, 6:] = 0.0
+        P[6:, 6:] = np.diag(var)
+        S = np.linalg.cholesky(P)
+        s.p0[nz:nz + nz * nz] = np.tril(np.linalg.solve(S, np.eye(nz))).ravel()
         s.prepare()
 
     def feedback(self, y: np.ndarray, tau_measured: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -270,6 +361,10 @@ class NMHE:
             c[REJECTED] += 1
         if not (ok[0] and ok[1] and ok[2]):
             c[DROPPED] += 1
+        ws = self.walk_settings
+        self.filter_state[0] = rules.innovation_level(vals, ok, pred, self.w_meas.tolist(),
+                                                      float(self.filter_state[0]), int(c[SAMPLES]),
+                                                      float(ws[1]), FLOAT)
         pl = s.p[-1]  # the newest stage's data, written in place
         pl[:] = rules.mhe_measured_stage(pl.tolist(), vals, ok, pred, self.w_meas.tolist(), FLOAT)
         # The QP was prepared with every channel of the newest sample weighted: the
@@ -305,7 +400,14 @@ class NMHE:
         """
         s = self.solver
         s.p[-1] = rules.mhe_sent_stage(s.p[-1].tolist(), [float(v) for v in tau_applied])
-        # arrival prior = estimate of the new window start; predict past the window
-        s.shift_estimator(clear_from=MHE_STAGE.n)
+        # the arrival prior of the new window start (with the walk of this sample); predict
+        # past the window
+        propagated = self.arrival == "propagated"
+        if propagated:
+            nz, w = self.nz, self.walk_array.tolist()
+            qa, qr = rules.arrival_walk(float(self.filter_state[0]), float(self.walk_settings[0]),
+                                        w[:nz], w[nz:2 * nz], w[2 * nz:3 * nz], w[3 * nz:], FLOAT)
+            s.p0[nz * (nz + 1):] = qa + qr
+        s.shift_estimator(clear_from=MHE_STAGE.n, arrival=propagated)
         s.p[-1] = rules.mhe_new_stage(s.x[-1].tolist(), self.w_meas.tolist())
         s.prepare()

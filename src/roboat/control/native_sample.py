@@ -37,16 +37,21 @@ STAGES = ("DONE", "PY_START", "PY_ESTIMATE", "PY_TAU", "PY_ALLOC")
 the estimate is not finite; tau is not finite; the allocation needs the QP (Python
 continues from that stage)."""
 DONE, PY_START, PY_ESTIMATE, PY_TAU, PY_ALLOC = range(len(STAGES))
-SAMPLE_COUNTERS = ("have_sent", "solver_failures", "native_samples", "python_samples")
+SAMPLE_COUNTERS = ("have_sent", "solver_failures", "native_samples", "python_samples", "saturated_run")
 """The controller's counters, in the order of its counter array."""
 
 SAMPLE_STRUCT = CStruct("rb_lb", [
     ("mhe", "rb_ocp*"), ("mpc", "rb_ocp*"),
     *((f"{ocp}_{ph}", "rb_ocp_fn") for ocp in ("mhe", "mpc") for ph in ("prepare", "feedback", "shift")),
-    # owned by the estimator: gating settings, measurement weights, counters
+    # owned by the estimator: gating settings, measurement weights, counters, the innovation
+    # level, the random walk of the carried-forward arrival cost
     ("settings", "const double*"), ("w_meas", "const double*"), ("counters", "long long*"),
-    # owned by the controller: sqrt(Q) of a running stage, its counters, the force sent
-    ("q_run", "const double*"), ("lb_counters", "long long*"), ("tau_sent", "double*"),
+    ("filter_state", "double*"), ("walk", "const double*"), ("walk_settings", "const double*"),
+    ("arrival", "long long"),
+    # owned by the controller: sqrt(Q) of a running stage, the parameters the NMPC is
+    # linearised with, its counters, the force sent
+    ("q_run", "const double*"), ("p_model", "double*"), ("lb_counters", "long long*"),
+    ("tau_sent", "double*"),
     # allocation (owned by the Allocator; limits with tolerance lo/hi)
     ("m", "long long"), ("full_rank", "long long"),
     *((n, "const double*") for n in ("B_pinv", "B", "f_min", "f_max", "lo", "hi", "w_tau")),
@@ -74,7 +79,7 @@ def _library(nz: int) -> tuple[ctypes.CDLL, int, int]:
     n_w = max(int(f.sz_w()) for f in funcs) + 8
     n_iw = max(int(f.sz_iw()) for f in funcs) + 8
     orchestrator = (Path(__file__).with_name("csrc") / "lbnmpc_step.c").read_text()
-    np_max = max(rules.MHE_STAGE.n, rules.MPC_STAGE.n, nz, 8)
+    np_max = max(rules.MHE_STAGE.n, rules.MPC_STAGE.n + nz - 6, nz, 8)
     consts = "".join(f"#define RB_{name} {i}\n" for i, name in enumerate(STAGES))
     consts += "".join(f"#define RB_LB_{name.upper()} {i}\n" for i, name in enumerate(SAMPLE_COUNTERS))
     prelude = (ocp_header() + SAMPLE_STRUCT.c_definition() + rules.c_constants() + consts
@@ -121,17 +126,26 @@ class NativeSample:
     Parameters
     ----------
     mhe, mpc : NativeKernel
-        The estimator's and the controller's compiled OCPs (same augmented state size
-        ``nz``; the stage layouts of :mod:`roboat.control.rules`; three inputs for the
-        controller).
+        The estimator's (augmented state of ``nz = 6 + npar``) and the controller's (the
+        vessel's six states, three inputs, the ``npar`` parameters as stage data) compiled
+        OCPs, with the stage layouts of :mod:`roboat.control.rules`.
     settings : ndarray (len(GateSettings),)
         The estimator's gating settings (:class:`~roboat.control.rules.GateSettings`).
     w_meas : ndarray (4,)
         The estimator's measurement weights.
     gate_counters : ndarray of int64
         The estimator's counters (:data:`~roboat.control.rules.GATE_COUNTERS`).
+    filter_state : ndarray (1,)
+        The estimator's innovation level (read and written).
+    walk, walk_settings : ndarray (4 nz,), ndarray (2,)
+        The random walk of the carried-forward arrival cost and ``(threshold, samples)`` of
+        its adaptive part (:func:`~roboat.control.rules.arrival_walk`).
+    arrival : bool
+        Whether the arrival cost is carried forward (the filtering update at each shift).
     q_run : ndarray (6,)
         sqrt(Q) of a running NMPC stage.
+    p_model : ndarray (npar,)
+        The parameters the NMPC's next preparation linearises with (written).
     tau_sent : ndarray (3,)
         The generalised force achieved by the last command (read and written).
     counters : ndarray of int64
@@ -147,13 +161,16 @@ class NativeSample:
     """
 
     def __init__(self, mhe: NativeKernel, mpc: NativeKernel, *, settings: np.ndarray,
-                 w_meas: np.ndarray, gate_counters: np.ndarray, q_run: np.ndarray,
-                 tau_sent: np.ndarray, counters: np.ndarray, allocator: Allocator):
+                 w_meas: np.ndarray, gate_counters: np.ndarray, filter_state: np.ndarray,
+                 walk: np.ndarray, walk_settings: np.ndarray, arrival: bool, q_run: np.ndarray,
+                 p_model: np.ndarray, tau_sent: np.ndarray, counters: np.ndarray,
+                 allocator: Allocator):
         nz = mhe.nx
-        if mpc.nx != nz or mpc.nu != 3 or mhe.n_p != rules.MHE_STAGE.n or mpc.n_p != rules.MPC_STAGE.n:
+        if (nz < 6 or mpc.nx != 6 or mpc.nu != 3 or mhe.n_p != rules.MHE_STAGE.n
+                or mpc.n_p != rules.MPC_STAGE.n + nz - 6):
             raise KernelUnavailable("the native sample does not cover this model (it needs the "
-                                    "same augmented state in both problems and the stage "
-                                    "layouts of roboat.control.rules)")
+                                    "estimator's augmented state, the controller's six states "
+                                    "and the stage layouts of roboat.control.rules)")
         self.lib, n_w, n_iw = _library(nz)
         s = SAMPLE_STRUCT.ctype()
         s.mhe, s.mpc = mhe.ctx_ptr, mpc.ctx_ptr
@@ -165,6 +182,11 @@ class NativeSample:
         s.w_meas = _address(w_meas, np.float64, (4,), "w_meas")
         s.counters = _address(gate_counters, np.int64, (len(rules.GATE_COUNTERS),), "gate_counters", True)
         s.q_run = _address(q_run, np.float64, (6,), "q_run")
+        s.p_model = _address(p_model, np.float64, (nz - 6,), "p_model", True)
+        s.filter_state = _address(filter_state, np.float64, (1,), "filter_state", True)
+        s.walk = _address(walk, np.float64, (4 * nz,), "walk")
+        s.walk_settings = _address(walk_settings, np.float64, (2,), "walk_settings")
+        s.arrival = int(bool(arrival))
         s.tau_sent = _address(tau_sent, np.float64, (3,), "tau_sent", True)
         s.lb_counters = _address(counters, np.int64, (len(SAMPLE_COUNTERS),), "counters", True)
         self.z_hat = np.zeros(nz)
@@ -174,7 +196,8 @@ class NativeSample:
         self.s = s
         self.ptr = ctypes.addressof(s)
         # everything the structure points to stays alive as long as this object
-        self._keep = (mhe, mpc, settings, w_meas, gate_counters, q_run, tau_sent, counters)
+        self._keep = (mhe, mpc, settings, w_meas, gate_counters, filter_state, walk, walk_settings,
+                      q_run, p_model, tau_sent, counters)
         self.y = np.ctypeslib.as_array(s.y)
         self.tau = np.ctypeslib.as_array(s.tau)
         self.xref_last = np.ctypeslib.as_array(s.xref_last)

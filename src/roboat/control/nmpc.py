@@ -2,9 +2,10 @@
 
 Stage cost ``||x_r - x||_Q^2 + ||tau - tau_ref||_R^2``, terminal ``||x_r - x||_{Q_N}^2``
 with ``R = R_base * A(p)^2`` (eq. 26b) and the model CVDM updated from the learned
-parameters every sample. The parameters enter the OCP as constant states fixed at
-the initial stage, so a new estimate reaches the QP at feedback time through the exact
-sensitivities, not one sample late.
+parameters every sample. The parameters are stage data of the OCP (its state is the
+vessel's six): the estimate of one sample is linearised into the QP of the next
+(:meth:`NMPC.feedback` records it, :meth:`NMPC.prepare`/:meth:`NMPC.advance` use it): one
+sample of delay for quantities that change slowly, and a QP of the vessel's size.
 
 ``input_reference="hold"`` (default) penalises ``tau - tau_ref`` with ``tau_ref`` the thrust
 that holds the reference motion under the current model, ``A^-1 [C(nu_r) nu_r + D nu_r]``;
@@ -50,12 +51,19 @@ class Weights:
 
 
 WEIGHT_PRESETS: dict[str, Weights] = {
+    "default": Weights(Q=(3.0e4, 3.0e4, 9.0e3, 0.0, 0.0, 0.0), R=(0.5, 0.5, 2.0), terminal=10.0),
     "paper": Weights(Q=(1.0, 1.0, 0.3, 0.0, 0.0, 0.0), R=(0.5, 0.5, 2.0), terminal=10.0),
     "tuned": Weights(Q=(1000.0, 1000.0, 300.0, 0.0, 0.0, 0.0), R=(0.5, 0.5, 2.0), terminal=10.0,
                      du=(0.5, 0.5, 1.0)),
 }
 """``paper``: eq. (26) as printed. ``tuned``: the same ratios inside Q and inside R, the
-position weight raised 1000x against R, plus a small input-rate penalty."""
+position weight raised 1000x against R, plus a small input-rate penalty (the default before
+issue 13). ``default``: the same ratios, the position weight 3e4x, no input-rate penalty
+(R scales with the learned input gains, a rate penalty does not: on a 9-hull platform it
+held the start back, max error 0.15 vs 0.06 m with the true model). Measured with the
+carried-forward estimator: 3e4 beats 1e3 and 1e4 on every shape (less sensitive to
+parameter error), 1e5 loses with a 0.3 s thruster lag; tau changes by ~0.6 N per sample on
+one hull."""
 
 
 class NMPC:
@@ -70,7 +78,7 @@ class NMPC:
     learn : str or ParameterSet
         Model parameterisation (must match the estimator).
     weights : str or Weights
-        ``"tuned"`` (default), ``"paper"`` or a :class:`Weights`.
+        ``"default"``, ``"tuned"``, ``"paper"`` or a :class:`Weights`.
     input_reference : {"hold", "zero"}
         ``tau_ref`` of the input cost (see module docstring).
     tau_max : float or sequence of 3
@@ -86,7 +94,7 @@ class NMPC:
     """
 
     def __init__(self, hull: Hull = ROBOAT_HULL, N: int = 15, Ts: float = 0.2,
-                 learn: str | ParameterSet = "alpha", weights: str | Weights = "tuned",
+                 learn: str | ParameterSet = "alpha", weights: str | Weights = "default",
                  input_reference: str = "hold", tau_max: float | Sequence[float] = 40.0,
                  area: Sequence[float] | None = None,
                  speed_limits: Sequence[float] | None = None, integrator_steps: int = 1,
@@ -105,7 +113,11 @@ class NMPC:
         self.pset = parameter_set(learn)
         self.hull, self.N, self.Ts = hull, int(N), float(Ts)
         self.input_reference = input_reference
-        self.nz = 6 + self.pset.n
+        self.nz = 6
+        self.npar = self.pset.n
+        self.p_model = np.array(self.pset.default, dtype=float)
+        """The parameters the next preparation linearises with (the last estimate; read and
+        written by both executions of a sample)."""
         tm = np.broadcast_to(np.asarray(tau_max, dtype=float), (3,)).copy()
         if np.any(~np.isfinite(tm)) or np.any(tm <= 0):
             raise ValueError(f"tau_max must be > 0 (got {tau_max})")
@@ -142,19 +154,19 @@ class NMPC:
 
     def _build(self, steps: int, soft_idx: tuple[int, ...], du: np.ndarray | None) -> LsqOcp:
         hull, pset = self.hull, self.pset
-        z = ca.SX.sym("z", self.nz)
+        x = ca.SX.sym("x", 6)
         u = ca.SX.sym("tau", 3)
-        p = ca.SX.sym("p", MPC_STAGE.n)
-        x, par = z[:6], z[6:]
+        p = ca.SX.sym("p", MPC_STAGE.n + self.npar)
+        par = p[MPC_STAGE.par:]
         xr, q, rw, mode = p[MPC_STAGE.xref], p[MPC_STAGE.q], p[MPC_STAGE.r], p[MPC_STAGE.mode]
         xn = rk4(lambda xx, uu: cvdm_rhs_sym(xx, uu, par, hull, pset), x, u, self.Ts, steps)
-        F = ca.Function("mpc_F", [z, u, p], [ca.vertcat(xn, par)])
+        F = ca.Function("mpc_F", [x, u, p], [xn])
         tau_ref = mode * hold_thrust_sym(xr[3:6], par, hull, pset, psi=xr[2])
         a_vec = ca.vertcat(*pset.input_scale(par))
         res = ca.vertcat(q * (x - xr), rw * a_vec * (u - tau_ref))
-        r = ca.Function("mpc_r", [z, u, p], [res])
-        rN = ca.Function("mpc_rN", [z, p], [q * (x - xr)])
-        return LsqOcp(nx=self.nz, nu=3, N=self.N, n_p=MPC_STAGE.n, dynamics=F, stage_residual=r,
+        r = ca.Function("mpc_r", [x, u, p], [res])
+        rN = ca.Function("mpc_rN", [x, p], [q * (x - xr)])
+        return LsqOcp(nx=6, nu=3, N=self.N, n_p=MPC_STAGE.n + self.npar, dynamics=F, stage_residual=r,
                       terminal_residual=rN, x0_fixed=True, soft_idx=soft_idx, du_weight=du,
                       name="nmpc")
 
@@ -163,6 +175,15 @@ class NMPC:
     def soft_bounds(self) -> bool:
         """Whether the NMPC has softened state bounds (area, speed limits)."""
         return bool(self.solver.ocp.soft_idx)
+
+    def shift_origin(self, delta: np.ndarray) -> None:
+        """The body-frame origin (the CM) moved by ``delta`` (m): move the plan with it."""
+        s = self.solver
+        s.iterate()
+        c, sn = np.cos(s.x[:, 2]), np.sin(s.x[:, 2])
+        s.x[:, 0] += c * delta[0] - sn * delta[1]
+        s.x[:, 1] += sn * delta[0] + c * delta[1]
+        s.prepare()
 
     def set_reference(self, x_ref: np.ndarray, psi_now: float | None = None) -> None:
         """Set the reference over the horizon, shape (N+1, 6).
@@ -181,25 +202,29 @@ class NMPC:
         s.p[-1, MPC_STAGE.q] = self._qN
         s.p[:, MPC_STAGE.r] = self._r
         s.p[:, MPC_STAGE.mode] = self._mode
+        s.p[:, MPC_STAGE.par:] = self.p_model
 
     def initialize(self, x0: np.ndarray, p: np.ndarray, x_ref: np.ndarray) -> None:
         """Cold start: the reference as state guess, the holding thrust as input guess."""
         s = self.solver
         s.discard_pending()
+        self.p_model[:] = p
         self.set_reference(x_ref, psi_now=float(x0[2]))
-        s.x[:, :6] = s.p[:, MPC_STAGE.xref]
-        s.x[0, :6] = x0
-        s.x[:, 6:] = p
+        s.x[:] = s.p[:, MPC_STAGE.xref]
+        s.x[0] = x0
         s.u[:] = 0.0
         s.u_prev = np.zeros(3)
         s.prepare()
         self._initialized = True
 
     def feedback(self, x_hat: np.ndarray, p_hat: np.ndarray) -> np.ndarray:
-        """Solve one QP for the current estimate; returns the first input tau_0."""
-        z0 = np.concatenate([x_hat, p_hat])
+        """Solve one QP for the current state estimate; returns the first input tau_0.
+
+        The QP was linearised with the parameters of the previous sample; ``p_hat`` is
+        recorded for the next preparation."""
         s = self.solver
-        s.feedback(x0=z0)
+        self.p_model[:] = p_hat
+        s.feedback(x0=x_hat)
         u0 = s.u[0]
         if not s.info.ok:  # the shifted previous plan: keep it inside the bounds
             u0[:] = rules.clip(u0.tolist(), s.lbu.tolist(), s.ubu.tolist(), FLOAT)
@@ -211,7 +236,18 @@ class NMPC:
         s.u_prev = u_applied
         s.shift()
         self.set_reference(x_ref_next, psi_now=float(s.x[0, 2]))
+        self._stages_for_next()
         s.prepare()
+
+    def _stages_for_next(self) -> None:
+        """Every stage linearised with the latest estimate, the reference headings on the
+        plan's branch (:func:`~roboat.control.rules.heading_turns`)."""
+        s = self.solver
+        p, xr = s.p, MPC_STAGE.xref.start
+        turns = rules.heading_turns(float(s.x[0, 2]), float(p[0, xr + 2]), FLOAT)
+        params = self.p_model.tolist()
+        for k in range(self.N + 1):
+            p[k] = rules.mpc_stage(p[k].tolist(), params, turns)
 
     def advance(self, x_ref_last: np.ndarray, u_applied: np.ndarray) -> None:
         """Shift by one sample when the reference moves on by exactly one step: only the
@@ -222,4 +258,5 @@ class NMPC:
         p, N = s.p, self.N
         p[N - 1], p[N] = rules.mpc_new_terminal(p[N - 1].tolist(), p[N].tolist(),
                                                 [float(v) for v in x_ref_last], self.q_run.tolist(), FLOAT)
+        self._stages_for_next()
         s.prepare()

@@ -32,7 +32,8 @@ import numpy as np
 __all__ = ["FLOAT", "ARRAY", "SYM", "GateSettings", "GATE_COUNTERS", "MHE_STAGE", "MPC_STAGE",
            "measurement", "applied_as_sent", "gate", "mhe_measured_stage", "mhe_sent_stage",
            "mhe_new_stage", "clip", "clip_velocity", "allocate_pinv", "reproduces",
-           "mpc_new_terminal", "solver_failed", "symbolic_rules", "c_constants", "VELOCITY_BOUND", "MEASUREMENT_RANGE",
+           "mpc_new_terminal", "solver_failed", "symbolic_rules", "c_constants", "innovation_level",
+           "arrival_walk", "heading_turns", "mpc_stage", "saturated_run", "SATURATED_RESTART", "VELOCITY_BOUND", "MEASUREMENT_RANGE",
            "APPLIED_TOLERANCE"]
 
 _TWO_PI = 2.0 * math.pi
@@ -182,8 +183,10 @@ TAU_RANGE = 1e4
 MHE_STAGE = SimpleNamespace(n=11, y=slice(0, 4), w=slice(4, 8), tau=slice(8, 11))
 """NMHE stage data: the measurement (E, N, psi, r), its weights, the tau applied over the
 interval that starts at this sample."""
-MPC_STAGE = SimpleNamespace(n=16, xref=slice(0, 6), q=slice(6, 12), r=slice(12, 15), mode=15)
-"""NMPC stage data: the reference state, sqrt(Q), sqrt(R_base), the tau_ref switch."""
+MPC_STAGE = SimpleNamespace(n=16, xref=slice(0, 6), q=slice(6, 12), r=slice(12, 15), mode=15, par=16)
+"""(The learned parameters follow from column ``par`` on: the stage has ``n + npar`` columns.)"""
+"""NMPC stage data: the reference state, sqrt(Q), sqrt(R_base), the tau_ref switch, then
+the learned parameters the stage is linearised with."""
 
 
 # --------------------------------------------------------------------------- the rules
@@ -332,6 +335,70 @@ def mpc_new_terminal(p_prev: Sequence[Any], p_last: Sequence[Any], xref_last: Se
     return prev, last
 
 
+def innovation_level(vals: Sequence[Any], ok: Sequence[Any], pred: Sequence[Any],
+                     w_meas: Sequence[Any], level: Any, n_samples: Any, window: Any,
+                     ops: Any = FLOAT) -> Any:
+    """The estimator's running mean of the normalised innovation (1 when the model fits):
+    ``s = mean_i ((y_i - h_i) / sigma_i)^2`` over the channels used (at most 50) moves
+    ``level`` by ``(s - level) / window``; unchanged before any data, without a used
+    channel, or with ``window = 0`` (off)."""
+    acc, n = 0.0, 0.0
+    for i in range(4):
+        d = (vals[i] - pred[i]) * w_meas[i]
+        acc = acc + ops.if_else(ok[i], d * d, 0.0)
+        n = n + ops.if_else(ok[i], 1.0, 0.0)
+    s = acc / ops.if_else(n > 0, n, 1.0)
+    s = ops.if_else(s > 50.0, 50.0, s)
+    on = ops.and_(n_samples > 0, n > 0, window > 0)
+    return ops.if_else(on, level + (s - level) / ops.if_else(window > 0, window, 1.0), level)
+
+
+def arrival_walk(level: Any, threshold: Any, q_abs: Sequence[Any], q_rel: Sequence[Any],
+                 g_abs: Sequence[Any], g_rel: Sequence[Any], ops: Any = FLOAT) -> tuple[list[Any], list[Any]]:
+    """The random walk of the carried-forward arrival cost for the next shift, per
+    component: the base walk (``q_abs`` a variance, ``q_rel`` a relative standard deviation),
+    raised while the innovation level exceeds ``threshold``: ``q_abs + (g_abs ex)^2`` and
+    ``sqrt(q_rel^2 + (g_rel ex)^2)`` with ``ex = max(0, level - threshold)``."""
+    ex = ops.if_else(level > threshold, level - threshold, 0.0)
+    qa = [q_abs[i] + (g_abs[i] * ex) ** 2 for i in range(len(q_abs))]
+    qr = [(q_rel[i] * q_rel[i] + (g_rel[i] * ex) ** 2) ** 0.5 for i in range(len(q_rel))]
+    return qa, qr
+
+
+def heading_turns(psi_now: Any, psi_ref: Any, ops: Any = FLOAT) -> Any:
+    """Whole turns to move the NMPC's reference headings by so that the horizon start's
+    reference is within half a turn of the predicted heading (a platform that overshot by
+    more than pi turns the short way and never unwinds); 0 otherwise."""
+    d = psi_now - psi_ref
+    return ops.if_else(ops.fabs(d) > math.pi, ops.floor(d / _TWO_PI + 0.5), 0.0)
+
+
+def mpc_stage(p: Sequence[Any], params: Sequence[Any], turns: Any) -> list[Any]:
+    """One NMPC stage for the next preparation: linearised with the learned parameters
+    ``params`` (the latest estimate: one sample of delay for quantities that change
+    slowly), its reference heading moved by ``turns`` whole turns."""
+    out = list(p)
+    out[MPC_STAGE.xref.start + 2] = p[MPC_STAGE.xref.start + 2] + _TWO_PI * turns
+    for i in range(len(params)):
+        out[MPC_STAGE.par + i] = params[i]
+    return out
+
+
+def saturated_run(tau: Sequence[Any], bound: Sequence[Any], run: Any, ops: Any = FLOAT) -> Any:
+    """Consecutive samples with the NMPC's first input at its bound on every axis (the
+    real-time iteration can lock into a saturated spin: after :data:`SATURATED_RESTART`
+    such samples the NMPC restarts cold)."""
+    at = ops.and_(*[ops.fabs(tau[i]) >= 0.999 * bound[i] for i in range(3)])
+    return ops.if_else(at, run + 1, 0)
+
+
+SATURATED_RESTART = 10
+"""Samples with every axis of the NMPC's first input at its bound after which the NMPC is
+restarted cold (the plan from the reference): measured once in 10 L3 starts without the
+current estimate, an early gain estimate 20x too small spun the platform (4.1 m mean
+error; with the restart 0.023 m)."""
+
+
 # --------------------------------------------------------------------------- native form
 def c_constants() -> str:
     """C definitions of the indices shared with the native sample (counters, settings),
@@ -388,7 +455,22 @@ def symbolic_rules(nz: int) -> list[Any]:
     f.append(ca.Function("rb_r_reproduces", [ach, tau, wt, tol],
                          [vec([reproduces(el(ach), el(tau), el(wt), tol[0], SYM)])]))
 
-    pp, pl, xr, q = sym("p_prev", MPC_STAGE.n), sym("p_last", MPC_STAGE.n), sym("xref", 6), sym("q", 6)
+    npar, n_mpc = nz - 6, MPC_STAGE.n + nz - 6
+    pp, pl, xr, q = sym("p_prev", n_mpc), sym("p_last", n_mpc), sym("xref", 6), sym("q", 6)
     prev, last = mpc_new_terminal(el(pp), el(pl), el(xr), el(q), SYM)
     f.append(ca.Function("rb_r_mpc_terminal", [pp, pl, xr, q], [vec(prev), vec(last)]))
+    par, turns = sym("params", npar), sym("turns", 1)
+    f.append(ca.Function("rb_r_mpc_stage", [pp, par, turns], [vec(mpc_stage(el(pp), el(par), turns[0]))]))
+    ps = sym("psi", 2)
+    f.append(ca.Function("rb_r_turns", [ps], [vec([heading_turns(ps[0], ps[1], SYM)])]))
+    lv = sym("level", 3)  # level, n_samples, window
+    f.append(ca.Function("rb_r_innovation", [vals_s, ok_s, z, w, lv],
+                         [vec([innovation_level(el(vals_s), el(ok_s), measurement(el(z)), el(w),
+                                                lv[0], lv[1], lv[2], SYM)])]))
+    walk, thr = sym("walk", 4 * nz), sym("threshold", 2)  # level, threshold
+    qa, qr = arrival_walk(thr[0], thr[1], el(walk[:nz]), el(walk[nz:2 * nz]), el(walk[2 * nz:3 * nz]),
+                          el(walk[3 * nz:]), SYM)
+    f.append(ca.Function("rb_r_walk", [walk, thr], [vec(qa), vec(qr)]))
+    run = sym("run", 1)
+    f.append(ca.Function("rb_r_saturated", [tau, hi, run], [vec([saturated_run(el(tau), el(hi), run[0], SYM)])]))
     return f

@@ -43,6 +43,13 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------- parameters
+DEFAULT_WALK_REL = 1e-4
+"""Per-sample random walk of a model parameter relative to its value (propagated arrival
+cost): the platform does not change between reconfigurations, which reset the variance."""
+CURRENT_WALK = 1e-4
+"""Per-sample random walk of the water current (m/s): steady or slowly varying."""
+
+
 @dataclass(frozen=True)
 class ParameterSet:
     """What the online estimator learns, and how it scales the single-hull model.
@@ -65,9 +72,14 @@ class ParameterSet:
         Initial value (a single hull in still water).
     arrival_var : tuple of float
         Arrival-cost variance of each parameter in the NMHE; its inverse is the arrival
-        weight (eq. 22 lists 0.25 for alpha).
+        weight (eq. 22 lists 0.25 for alpha). With the propagated arrival cost (the
+        default NMHE) it is the initial variance, before any data.
     current : bool
         Whether the water current is among the parameters.
+    walk_rel, walk_abs : tuple of float, optional
+        Per-sample standard deviation of each parameter's random walk, relative to its
+        value and absolute; what the propagated arrival cost adds each sample (how fast
+        the estimate can follow a change). Default: 1e-4 relative, 0 absolute.
     """
 
     name: str
@@ -77,6 +89,15 @@ class ParameterSet:
     default: tuple[float, ...]
     arrival_var: tuple[float, ...]
     current: bool = False
+    walk_rel: tuple[float, ...] | None = None
+    walk_abs: tuple[float, ...] | None = None
+
+    @property
+    def walk(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(walk_rel, walk_abs)`` as arrays, defaults filled in."""
+        rel = np.full(self.n, DEFAULT_WALK_REL) if self.walk_rel is None else np.asarray(self.walk_rel, float)
+        ab = np.zeros(self.n) if self.walk_abs is None else np.asarray(self.walk_abs, float)
+        return rel, ab
 
     @property
     def n(self) -> int:
@@ -88,17 +109,23 @@ class ParameterSet:
         """Number of model (non-current) parameters."""
         return self.n - (2 if self.current else 0)
 
-    def with_current(self, arrival_var: float = 1e-4, limit: float = 1.0) -> "ParameterSet":
+    def with_current(self, arrival_var: float = 1e-4, limit: float = 1.0,
+                     walk: float = CURRENT_WALK) -> "ParameterSet":
         """The same set plus the water current ``[E, N]`` as two slowly varying parameters.
 
-        ``arrival_var`` (m^2/s^2 per sample) sets how fast the estimate may follow a change.
+        ``arrival_var`` ((m/s)^2): with the paper's fixed arrival cost the per-sample
+        variance that sets how fast the estimate may follow a change; with the propagated
+        arrival cost the initial variance. ``walk`` (m/s per sample): the random walk of
+        the propagated arrival cost.
         """
         if self.current:
             return self
+        rel, ab = self.walk
         return ParameterSet(self.name, self.names + ("current_E", "current_N"),
                             self.lower + (-limit, -limit), self.upper + (limit, limit),
                             self.default + (0.0, 0.0), self.arrival_var + (arrival_var, arrival_var),
-                            current=True)
+                            current=True, walk_rel=tuple(rel) + (0.0, 0.0),
+                            walk_abs=tuple(ab) + (walk, walk))
 
     def water_current(self, p: Any) -> Any:
         """The current ``(E, N)`` in ``p``, or None."""
@@ -120,6 +147,12 @@ class ParameterSet:
             # platform of identical hulls); yaw: inertia and damping scale separately
             kt, kmy, kdy = p[0], p[1], p[2]
             return [kt, kt, kmy], [kt, kt, kdy], [1.0, 1.0, 1.0]
+        if self.name == "gains":
+            # the mass_damping model by its input gains and yaw damping ratio: translation
+            # and the yaw input enter linearly (g_t = 1/k_trans, g_r = 1/k_yaw_inertia,
+            # lam = k_yaw_damping / k_yaw_inertia)
+            gt, gr, lam = p[0], p[1], p[2]
+            return [1.0 / gt, 1.0 / gt, 1.0 / gr], [1.0 / gt, 1.0 / gt, lam / gr], [1.0, 1.0, 1.0]
         raise ValueError(f"unknown parameter set {self.name!r}")
 
     def input_scale(self, p: Any) -> list[Any]:
@@ -130,6 +163,8 @@ class ParameterSet:
         """
         if self.name == "mass_damping":
             return [1.0 / p[0], 1.0 / p[0], 1.0 / p[1]]
+        if self.name == "gains":
+            return [p[0], p[0], p[1]]
         return self.coefficients(p)[2]
 
 
@@ -143,14 +178,22 @@ PARAMETER_SETS: dict[str, ParameterSet] = {
         "mass_damping", ("k_trans", "k_yaw_inertia", "k_yaw_damping"),
         (0.25, 0.25, 0.25), (100.0, 1.0e4, 1.0e4), (1.0, 1.0, 1.0), (0.05, 0.2, 0.2),
     ),
+    "gains": ParameterSet(
+        "gains", ("g_trans", "g_yaw", "yaw_damping_ratio"),
+        (0.01, 1.0e-3, 0.2), (4.0, 4.0, 5.0), (1.0, 1.0, 1.0), (1.0, 0.5, 0.25),
+    ),
 }
 """The available ``learn=`` options. ``mass_damping`` can represent every platform of
 identical hulls exactly: translation mass and damping grow with the hull count, yaw
-inertia and damping by their own factors (the parallel-axis terms differ). The arrival
-variances of the richer sets are tighter than alpha's 0.25: measured in closed loop,
-0.25 lets their extra directions drift on the racetrack (mass_damping 0.12 m mean error,
-one shape unstable), 0.05/0.2 gives 0.034 m like alpha and learns the L3 truth factors
-within 5 % over one lap."""
+inertia and damping by their own factors (the parallel-axis terms differ; M_p and D_p
+are diagonal about the CM). ``gains`` (the default) is the same model by
+``g_trans = 1/k_trans``, ``g_yaw = 1/k_yaw_inertia`` and ``yaw_damping_ratio =
+k_yaw_damping/k_yaw_inertia``: the translational dynamics are then linear in the
+parameter (u' = g tau/m11 - (zeta_u/m11) u + ...), so one Gauss-Newton step of the
+estimator is close to exact and its initial variance (1, 0.5, 0.25) is scale-free (a
+single hull is 1, a 3x3 0.11, 0.042, 1.9). The arrival variances of the sets for the
+paper's fixed arrival cost were measured in closed loop: 0.25 lets the extra directions of
+mass_damping drift (0.12 m mean error, one shape unstable), 0.05/0.2 gives 0.034 m."""
 
 
 def parameter_set(name: str | ParameterSet) -> ParameterSet:

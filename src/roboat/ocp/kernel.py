@@ -53,7 +53,8 @@ def ocp_header() -> str:
               "typedef int (*rb_ocp_fn)(rb_ocp* o, int a, int b);\n#endif\n")
 
 
-def _build(functions: list[ca.Function], has_init: bool, tag: str, dims: tuple[int, ...]) -> ctypes.CDLL:
+def _build(functions: list[ca.Function], has_init: bool, tag: str, dims: tuple[int, ...],
+           has_arrival: bool = False) -> ctypes.CDLL:
     kernel_src = "\n".join((CSRC / f).read_text() for f in _KERNEL_PARTS).replace(
         "/* RB_OCP_H_TEXT */", ocp_header())
     defines = "".join(f"#define RB_D{i} {int(v)}\n" for i, v in enumerate(dims))
@@ -65,12 +66,14 @@ def _build(functions: list[ca.Function], has_init: bool, tag: str, dims: tuple[i
         src = Path(cg.generate(str(tmp) + "/"))
         with open(src, "a") as fh:
             fh.write("\n#define RB_HAS_INIT 1\n" if has_init else "\n")
+            fh.write("#define RB_HAS_ARRIVAL 1\n" if has_arrival else "")
             fh.write(defines)
             fh.write(kernel_src)
             fh.write(OCP_CONTEXT.c_layout_function())
         return src
 
-    key_text = "".join(f.serialize() for f in functions) + kernel_src + defines + ca.__version__
+    key_text = ("".join(f.serialize() for f in functions) + kernel_src + defines + ca.__version__
+                + ("arrival" if has_arrival else ""))
     return load_cached(tag, key_text, write, (OCP_CONTEXT,))
 
 
@@ -106,6 +109,9 @@ class NativeKernel:
         Name used for the cached library.
     riccati : bool
         Allow the Riccati path (QPs with box bounds only).
+    arrival : casadi.Function, optional
+        ``rb_arrival``: the filtering update of an estimator's arrival cost
+        (:func:`~roboat.ocp.rti_functions.arrival_function`), run by :meth:`mhe_shift`.
 
     Raises
     ------
@@ -115,9 +121,9 @@ class NativeKernel:
 
     def __init__(self, stage: ca.Function, term: ca.Function, init: ca.Function | None,
                  dims: tuple[int, ...], du_weight: np.ndarray | None, tag: str,
-                 riccati: bool = True):
-        funcs = [stage, term] + ([init] if init is not None else [])
-        lib = _build(funcs, init is not None, tag, tuple(int(v) for v in dims))
+                 riccati: bool = True, arrival: ca.Function | None = None):
+        funcs = [stage, term] + ([init] if init is not None else []) + ([arrival] if arrival is not None else [])
+        lib = _build(funcs, init is not None, tag, tuple(int(v) for v in dims), arrival is not None)
         self.path = Path(lib._name)
         self.lib = lib
         """The loaded library (its entry points are documented in ``csrc/``)."""
@@ -257,10 +263,11 @@ class NativeKernel:
         if self._phase["shift"](self.ctx_ptr, int(fixed_x0), mode):
             raise RuntimeError("RTI kernel: shift failed")
 
-    def mhe_shift(self, clear_from: int) -> None:
-        """Estimator shift: pending update, arrival prior ``P0[:nx] = X[1]``, prediction past
-        the window, shift, and zero the new last stage's parameters from ``clear_from``."""
-        if self._phase["mhe_shift"](self.ctx_ptr, int(clear_from), 0):
+    def mhe_shift(self, clear_from: int, arrival: bool = False) -> None:
+        """Estimator shift: pending update, the arrival prior (``P0[:nx] = X[1]``, or with
+        ``arrival`` the filtering update of ``(m, W)``), prediction past the window, shift,
+        and zero the new last stage's parameters from ``clear_from``."""
+        if self._phase["mhe_shift"](self.ctx_ptr, int(clear_from), int(bool(arrival))):
             raise RuntimeError("RTI kernel: estimator shift failed")
 
     def discard(self) -> None:

@@ -35,6 +35,11 @@ class LsqOcp:
         (linear, quadratic) penalty on each slack.
     du_weight : ndarray (nu,), optional
         Weights of the input-rate residual ``W_du (u_k - u_{k-1})``; u_{-1} is ``u_prev``.
+    arrival : bool
+        A moving-horizon estimator whose arrival cost is carried forward: the initial
+        residual is ``W (x_0 - m)`` with ``p0 = [m, W (row-major), q_abs, q_rel]``
+        (``n_p0 = nx (nx + 3)``), and ``shift_estimator(arrival=True)`` replaces ``(m, W)`` by
+        the filtering update (:func:`roboat.ocp.rti_functions.arrival_function`).
     name : str
         For messages and code generation.
     """
@@ -52,4 +57,11 @@ class LsqOcp:
     soft_idx: tuple[int, ...] = ()
     soft_weight: tuple[float, float] = (1e3, 1e4)
     du_weight: np.ndarray | None = None
+    arrival: bool = False
     name: str = "ocp"
+
+    def __post_init__(self) -> None:
+        if self.arrival and (self.x0_fixed or self.initial_residual is None
+                             or self.n_p0 != self.nx * (self.nx + 3)):
+            raise ValueError(f"{self.name}: a carried-forward arrival cost needs a free x_0, an "
+                             f"initial residual and n_p0 = nx (nx + 3) = {self.nx * (self.nx + 3)}")

@@ -316,6 +316,10 @@ class RtiSolver:
                       f"(last step {step:.3g} > tol {tol:g})", RuntimeWarning, stacklevel=2)
         return SolveResult(max_iter, False, step)
 
+    def _check_arrival(self, arrival: bool) -> None:
+        if arrival and not self.ocp.arrival:
+            raise ValueError(f"{self.ocp.name}: the arrival update needs an OCP built with arrival=True")
+
     def dynamics(self, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
         """One shooting interval ``F(x, u, p)``."""
         return np.asarray(self.ocp.dynamics(x, u, p)).ravel()
@@ -351,6 +355,7 @@ class VmRtiSolver(RtiSolver):
         self._lbx0, self._ubx0 = np.zeros(nx), np.zeros(nx)
         self._q: dict[str, np.ndarray] = {}
         self._prepared = False
+        self._arrival_fun: ca.Function | None = None
 
     @property
     def prepared(self) -> bool:
@@ -431,14 +436,34 @@ class VmRtiSolver(RtiSolver):
             self._x[-1] = self.dynamics(self._x[-2], uN, self._p[-2])
         self._prepared = False
 
-    def shift_estimator(self, clear_from: int) -> None:
-        """Estimator warm start: arrival prior ``p0[:nx] = x_1``, the window moves on one
-        interval with the last state predicted by the model (zero disturbance), and the
-        new last stage's parameters from column ``clear_from`` on are zeroed (no data yet)."""
+    def shift_estimator(self, clear_from: int, arrival: bool = False) -> None:
+        """Estimator warm start: the arrival prior, the window moves on one interval with
+        the last state predicted by the model (zero disturbance), and the new last stage's
+        parameters from column ``clear_from`` on are zeroed (no data yet).
+
+        The arrival prior is ``p0[:nx] = x_1`` (the smoothed estimate, the weight kept), or
+        with ``arrival`` (an OCP with ``arrival=True``) the filtering update of ``(m, W)``
+        (:func:`~roboat.ocp.rti_functions.arrival_function`; where it is not defined, the
+        smoothed estimate)."""
         if not 0 <= clear_from <= self.ocp.n_p:
             raise ValueError(f"clear_from must be in [0, {self.ocp.n_p}] (got {clear_from})")
+        self._check_arrival(arrival)
         self._apply_pending()
-        self._p0[: self.ocp.nx] = self._x[1]
+        nx = self.ocp.nx
+        updated = False
+        if arrival:
+            if self._arrival_fun is None:
+                from .rti_functions import arrival_function
+
+                self._arrival_fun = arrival_function(self.ocp)
+            held = (self._lbx0 == self._ubx0).astype(float)
+            m1, W1, ok = self._arrival_fun(self._x[0], self._u[0], self._p[0], self._p0, held)
+            if float(ok) != 0.0:
+                self._p0[:nx] = np.asarray(m1).ravel()
+                self._p0[nx:nx + nx * nx] = np.asarray(W1).ravel()
+                updated = True
+        if not updated:
+            self._p0[:nx] = self._x[1]
         x_last = self.dynamics_last()
         self.shift(x_last=x_last, u_last=np.zeros(self.ocp.nu) if self.ocp.nu else None)
         self._p[-1, clear_from:] = 0.0
@@ -457,13 +482,14 @@ class NativeRtiSolver(RtiSolver):
 
     def _setup(self) -> None:
         from .kernel import NativeKernel
-        from .rti_functions import stage_functions
+        from .rti_functions import arrival_function, stage_functions
 
         ocp = self.ocp
         stage, term, init, dims = stage_functions(ocp)
         du = None if ocp.du_weight is None or not ocp.nu else np.asarray(ocp.du_weight, float)
         # the Riccati path solves QPs with box bounds only (soft state bounds: DAQP)
-        k = NativeKernel(stage, term, init, (*dims, self._nfree), du, ocp.name, riccati=not ocp.soft_idx)
+        k = NativeKernel(stage, term, init, (*dims, self._nfree), du, ocp.name, riccati=not ocp.soft_idx,
+                         arrival=arrival_function(ocp) if ocp.arrival else None)
         self.kernel = k
         nu = ocp.nu
         self._x, self._u, self._p = k.X, k.U, k.P
@@ -597,13 +623,14 @@ class NativeRtiSolver(RtiSolver):
             if predict:
                 self._x[-1] = self.kernel.dynamics_row(N - 1, N - 1, N - 1)
 
-    def shift_estimator(self, clear_from: int) -> None:
+    def shift_estimator(self, clear_from: int, arrival: bool = False) -> None:
         """Estimator warm start (see :meth:`VmRtiSolver.shift_estimator`), one native call."""
         if not 0 <= clear_from <= self.ocp.n_p:
             raise ValueError(f"clear_from must be in [0, {self.ocp.n_p}] (got {clear_from})")
+        self._check_arrival(arrival)
         if self._dense_pending is not None:
             self._apply_dense_pending(self._soft_q)
-        self.kernel.mhe_shift(clear_from)
+        self.kernel.mhe_shift(clear_from, arrival)
 
     def dynamics(self, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
         """One shooting interval ``F(x, u, p)`` (native)."""

@@ -14,7 +14,7 @@ import numpy as np
 
 from .problem import LsqOcp
 
-__all__ = ["stage_functions", "condensing_function"]
+__all__ = ["stage_functions", "condensing_function", "arrival_function"]
 
 
 def condensing_function(ocp: LsqOcp) -> tuple[ca.Function, list[tuple[str, int, int, tuple[int, int]]]]:
@@ -128,3 +128,114 @@ def stage_functions(ocp: LsqOcp) -> tuple[ca.Function, ca.Function, ca.Function 
         nr0 = int(r0.shape[0])
     dims = (ocp.nx, ocp.nu, ocp.N, ocp.n_p, int(r.shape[0]), int(rN.shape[0]), nr0, ocp.n_p0)
     return stage, term, init, dims
+
+
+def _chol(M: list[list]) -> tuple[list[list], list]:
+    """Lower Cholesky factor of a symmetric matrix given as rows of scalars (symbolic), and
+    its pivots (all > 0 exactly when the matrix is positive definite)."""
+    n = len(M)
+    L = [[0.0] * n for _ in range(n)]
+    piv = []
+    for j in range(n):
+        d = M[j][j] - sum(L[j][k] * L[j][k] for k in range(j))
+        piv.append(d)
+        L[j][j] = ca.sqrt(ca.fmax(d, 1e-300))
+        for i in range(j + 1, n):
+            L[i][j] = (M[i][j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
+    return L, piv
+
+
+def _lsolve(L: list[list], b: list) -> list:
+    """``L^-1 b`` for a lower triangular ``L`` (forward substitution)."""
+    y: list = []
+    for i in range(len(L)):
+        y.append((b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i])
+    return y
+
+
+def _usolve(L: list[list], b: list) -> list:
+    """``L^-T b`` (back substitution with the transpose of a lower triangular ``L``)."""
+    n = len(L)
+    y: list = [0.0] * n
+    for i in reversed(range(n)):
+        y[i] = (b[i] - sum(L[k][i] * y[k] for k in range(i + 1, n))) / L[i][i]
+    return y
+
+
+_ARRIVAL: dict[str, ca.Function] = {}
+
+
+def arrival_function(ocp: LsqOcp) -> ca.Function:
+    """The filtering (EKF-type) update of a moving-horizon estimator's arrival cost, as one
+    function: what both backends run (the VM evaluates it, the native kernel is compiled
+    with its generated C).
+
+    When the first interval leaves the window, its state ``x_0`` and disturbance ``w_0`` are
+    marginalised out of the problem linearised at the iterate (the arrival residual
+    ``W (x_0 - m)`` and the stage-0 residual) through ``x_1 = F(x_0, w_0, p_0)``. With
+    ``v = [dx_0, dw_0]``, the stacked residuals' Jacobian ``J`` and values ``rho``:
+    ``Lam = J'J``, ``mu = -Lam^-1 J' rho``, ``T = [A, B]``, the new prior of ``x_1`` has mean
+    ``m_1 = F + T mu`` and covariance ``P_1 = T Lam^-1 T' + diag(q_abs + (q_rel m_1)^2)`` (the
+    random walk), and ``W_1 = chol(P_1)^-1``. Components held by their bounds (``held = 1``:
+    ``lbx0 = ubx0``) are conditioned on, not estimated: they keep a unit weight,
+    uncorrelated.
+
+    ``f(x0, u0, p, p0, held) -> (m1, W1 (row-major, lower triangular), ok)``; ``ok`` is 0
+    when a factor is not positive definite (then the prior is kept as it was). Built once
+    per problem structure (the tracing takes a fraction of a second)."""
+    key = "|".join(g.serialize() for g in (ocp.dynamics, ocp.stage_residual, ocp.initial_residual))
+    if key not in _ARRIVAL:
+        _ARRIVAL[key] = _arrival_function(ocp)
+    return _ARRIVAL[key]
+
+
+def _arrival_function(ocp: LsqOcp) -> ca.Function:
+    nx, nu = ocp.nx, ocp.nu
+    x, u, p = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("p", ocp.n_p)
+    p0, held = ca.SX.sym("p0", ocp.n_p0), ca.SX.sym("held", nx)
+    xn = ocp.dynamics(x, u, p)
+    r, r0 = ocp.stage_residual(x, u, p), ocp.initial_residual(x, p0)
+    A, B = ca.jacobian(xn, x), ca.jacobian(xn, u)
+    Jx, Ju, J0 = ca.jacobian(r, x), ca.jacobian(r, u), ca.jacobian(r0, x)
+    free = [1 - held[i] for i in range(nx)]
+    nv = nx + nu
+    rows = [[J0[i, c] * free[c] for c in range(nx)] + [0.0] * nu for i in range(r0.shape[0])]
+    rows += [[Jx[i, c] * free[c] for c in range(nx)] + [Ju[i, c] for c in range(nu)]
+             for i in range(r.shape[0])]
+    rho = [r0[i] for i in range(r0.shape[0])] + [r[i] for i in range(r.shape[0])]
+    lam = [[sum(rw[i] * rw[j] for rw in rows) + (held[i] if i == j and i < nx else 0.0)
+            for j in range(nv)] for i in range(nv)]
+    L, piv = _chol(lam)
+    g = [-sum(rw[i] * rh for rw, rh in zip(rows, rho)) for i in range(nv)]
+    mu = _usolve(L, _lsolve(L, g))
+    T = [[A[i, c] * free[c] for c in range(nx)] + [B[i, c] for c in range(nu)] for i in range(nx)]
+    m1 = [xn[i] + sum(T[i][c] * mu[c] for c in range(nv)) for i in range(nx)]
+    Y = [_lsolve(L, T[i]) for i in range(nx)]  # row i: L^-1 T[i]'
+    qa, qr = p0[nx + nx * nx: nx * (nx + 2)], p0[nx * (nx + 2):]
+    P1 = [[0.0] * nx for _ in range(nx)]
+    for i in range(nx):
+        for j in range(i + 1):
+            v = sum(Y[i][c] * Y[j][c] for c in range(nv))
+            if i == j:
+                v = v + qa[i] + (qr[i] * m1[i]) ** 2
+                v = free[i] * v + held[i]
+            else:
+                v = free[i] * free[j] * v
+            P1[i][j] = P1[j][i] = v
+    S, piv2 = _chol(P1)
+    W1 = [[0.0] * nx for _ in range(nx)]  # S^-1: column c solves S w = e_c
+    for c in range(nx):
+        col = _lsolve(S, [1.0 if i == c else 0.0 for i in range(nx)])
+        for i in range(nx):
+            W1[i][c] = col[i] if i >= c else 0.0
+    ok = ca.logic_and(_all_positive(piv), _all_positive(piv2))
+    return ca.Function(f"rb_arrival", [x, u, p, p0, held],
+                       [ca.densify(ca.vertcat(*m1)), ca.densify(ca.vertcat(*[W1[i][j] for i in range(nx) for j in range(nx)])),
+                        ca.densify(ca.vertcat(ok))], ["x0", "u0", "p", "p0", "held"], ["m1", "W1", "ok"])
+
+
+def _all_positive(values: list) -> ca.SX:
+    out = ca.SX(1)
+    for v in values:
+        out = ca.logic_and(out, v > 0)
+    return out

@@ -42,7 +42,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -136,7 +136,6 @@ class ControllerNode:
         self._echo: tuple[float, np.ndarray] | None = None
         self.alpha: np.ndarray | None = None
         self.ctrl = self._build_controller()
-        self._spare: Any = None
         self._need_init = False
         self.counters = {"samples": 0, "commands": 0, "overruns": 0, "rejected": 0,
                          "duplicates": 0, "out_of_order": 0, "missing": 0, "stale": 0,
@@ -165,12 +164,7 @@ class ControllerNode:
         self._fmax = np.array(platform.f_max)
 
     def _build_controller(self) -> Any:
-        sc = self.sc
-        if self.alpha is not None and sc.controller.kind == "lbnmpc":
-            a = np.asarray(self.alpha, dtype=float).ravel()
-            a0 = tuple(float(v) for v in a) if a.size > 1 else float(a[0])
-            sc = replace(sc, controller=replace(sc.controller, alpha0=a0))
-        return sc.build_controller(self.platform, self.reference)
+        return self.sc.build_controller(self.platform, self.reference)
 
     def _warm_up(self) -> None:
         """One throw-away sample so the first real one does not load kernels."""
@@ -325,7 +319,6 @@ class ControllerNode:
         if hasattr(self.ctrl, "set_platform"):
             self.ctrl.set_platform(p)
         self._echo = None
-        self._spare = None
 
     def _on_path(self, msg: Any) -> None:
         try:
@@ -337,7 +330,6 @@ class ControllerNode:
         offset = self.k * self.dt if self.t0 is not None else 0.0
         self.reference = codec.ShiftedReference(ref, offset)
         self.ctrl.reference = self.reference
-        self._spare = None
         self._ref_pub_pending = True
 
     # ------------------------------------------------------------------ the sample
@@ -363,9 +355,11 @@ class ControllerNode:
             self.counters["stale"] += 1
         cmd = None
         if reason is None:
-            if self._need_init:
-                self.ctrl = self._spare if self._spare is not None else self._build_controller()
-                self._spare = None
+            if self._need_init:  # restart from this measurement, keeping what was learned
+                if hasattr(self.ctrl, "reset"):
+                    self.ctrl.reset(keep_learned=True)
+                else:
+                    self.ctrl = self._build_controller()
                 self._need_init = False
                 self.counters["reinits"] += 1
             if meas is None:
@@ -408,8 +402,6 @@ class ControllerNode:
                 self._interrupt(f"controller failed in preparation: {exc}")
         if cmd is not None and cmd.alpha is not None:
             self.alpha = np.atleast_1d(np.asarray(cmd.alpha, dtype=float)).copy()
-        if self._need_init and self._spare is None and self.status != "tracking":
-            self._spare = self._build_controller()
         rec = {"k": k, "t_tick": t_tick, "stamp": None if meas is None else meas[0],
                "t_received": None if meas is None else meas[2], "t_fire": t_fire, "t_pub": t_pub, "t_done": t_done,
                "late": late, "overrun": overrun, "forces": forces.tolist(),

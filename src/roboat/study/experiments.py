@@ -3,19 +3,28 @@
 Four configurations (single, side_by_side, back_to_front, L3) on the paper's racetrack
 with the paper's sensor noise, N repetitions each, for LB-NMPC and its comparisons:
 
-* ``lbnmpc``: the default LB-NMPC (tuned weights, hold-thrust input reference,
-  NMHE with a small process-noise term).
-* ``lbnmpc_frozen``: the same with alpha frozen at 1 (no learning).
+* ``lbnmpc``: the default LB-NMPC (learns the input gains and the yaw damping ratio,
+  exact for any platform of identical hulls, and the water current; NMHE with a
+  carried-forward arrival cost; ``default`` weights, hold-thrust input reference).
+* ``oracle``: the same controller and estimator settings with the model parameters frozen
+  at the truth plant's values (:func:`roboat.control.lbnmpc.oracle_parameters`) and the
+  current known (zero here): the floor every learned variant is judged against.
+* ``lbnmpc_ekf``: the default with an extended Kalman filter (parameters as augmented
+  states, the same noise model) in place of the NMHE: the classical peer.
+* ``lbnmpc_frozen``: the default with the parameters frozen at a single hull (no learning).
 * ``baseline``: LOS guidance + PID surge/heading with bounded minimum-energy allocation.
 * ``baseline_sway``: the same plus a PI loop on cross-track error through the sway
   thrusters (a fully actuated PID given the hull count for its feed-forward).
-* ``lbnmpc_paper``: the paper's formulation as printed: weights (26), tau_ref = 0,
-  NMHE without process noise.
-* ``lbnmpc_no_pn``: the default without the NMHE process noise (the paper's NMHE with
-  our NMPC cost).
-* ``lbnmpc_trans_yaw`` / ``lbnmpc_mass_damping``: the richer learned parameter sets
-  (``learn="alpha_trans_yaw"``, ``"mass_damping"``); compared by ``--learn all``.
-* ``lbnmpc_window25``: alpha learned over a 5 s NMHE window (25 samples) instead of 3 s.
+* ``lbnmpc_paper``: the paper's formulation as printed (the ``paper`` preset): one alpha,
+  weights (26), tau_ref = 0, NMHE without process noise and with the fixed arrival cost.
+* ``lbnmpc_legacy``: the default before issue 13 (the ``legacy`` preset: one alpha,
+  ``tuned`` weights, process noise 0.02 on the velocities, fixed arrival cost).
+* ``lbnmpc_no_pn``: the default without the NMHE process noise.
+* ``lbnmpc_no_current``: the default without the current estimate (not offset-free in a
+  current; what estimating the current costs in still water).
+* ``lbnmpc_alpha`` / ``lbnmpc_trans_yaw`` / ``lbnmpc_mass_damping``: the other learned
+  parameter sets with the default estimator; compared by ``--learn all``.
+* ``lbnmpc_window25``: the default over a 5 s NMHE window (25 samples) instead of 2 s.
 
 Repetition r of every controller sees the same sensor-noise seed (paired comparison).
 """
@@ -39,6 +48,7 @@ from ..model.results import RunResult, _write_json
 from .store import Interrupted, RunStore, claim_output, execute, progress_printer, stored_rows
 
 __all__ = ["CONFIGS", "CONTROLLERS", "PAPER_MEAN_ERROR", "PAPER_STEP_MS", "DEFAULT_SET", "LEARN_SET",
+           "ORACLE", "oracle_ratios", "learned",
            "run_one", "run_paper", "run_id", "paper_config", "summary_markdown"]
 
 CONFIGS = ("single", "side_by_side", "back_to_front", "L3")
@@ -49,22 +59,30 @@ PAPER_STEP_MS = 0.45
 
 CONTROLLERS: dict[str, dict[str, Any]] = {
     "lbnmpc": {"kind": "lbnmpc"},
+    "oracle": {"kind": "lbnmpc", "oracle": True},
+    "lbnmpc_ekf": {"kind": "lbnmpc", "estimator": "ekf"},
     "lbnmpc_frozen": {"kind": "lbnmpc", "freeze_alpha": True},
     "baseline": {"kind": "baseline"},
     "baseline_sway": {"kind": "baseline", "sway": True},
-    "lbnmpc_paper": {"kind": "lbnmpc", "weights": "paper", "input_reference": "zero",
-                     "process_noise": None},
+    "lbnmpc_paper": {"kind": "lbnmpc", "preset": "paper"},
+    "lbnmpc_legacy": {"kind": "lbnmpc", "preset": "legacy"},
     "lbnmpc_no_pn": {"kind": "lbnmpc", "process_noise": None},
+    "lbnmpc_no_current": {"kind": "lbnmpc", "estimate_current": False},
+    "lbnmpc_alpha": {"kind": "lbnmpc", "learn": "alpha"},
     "lbnmpc_trans_yaw": {"kind": "lbnmpc", "learn": "alpha_trans_yaw"},
     "lbnmpc_mass_damping": {"kind": "lbnmpc", "learn": "mass_damping"},
     "lbnmpc_window25": {"kind": "lbnmpc", "mhe_horizon": 25},
 }
 """Controller variants compared by :func:`run_paper`."""
 
-DEFAULT_SET = ("lbnmpc", "lbnmpc_frozen", "baseline", "baseline_sway", "lbnmpc_paper", "lbnmpc_no_pn")
+DEFAULT_SET = ("lbnmpc", "oracle", "lbnmpc_ekf", "lbnmpc_frozen", "baseline", "baseline_sway",
+               "lbnmpc_paper", "lbnmpc_legacy")
 """What ``roboat paper`` runs by default."""
-LEARN_SET = ("lbnmpc", "lbnmpc_trans_yaw", "lbnmpc_mass_damping", "lbnmpc_window25")
+LEARN_SET = ("lbnmpc", "oracle", "lbnmpc_alpha", "lbnmpc_trans_yaw", "lbnmpc_mass_damping",
+             "lbnmpc_window25")
 """What ``roboat paper --learn all`` runs: one row per learned parameter set."""
+ORACLE = "oracle"
+"""The column every learned variant's error is divided by in ``summary.md``."""
 
 
 def _controller(spec: dict[str, Any], platform: Platform, reference: Racetrack) -> Any:
@@ -76,9 +94,39 @@ def _controller(spec: dict[str, Any], platform: Platform, reference: Racetrack) 
         from ..control.baseline import BaselineController
 
         return BaselineController(platform, reference, **opts)
-    from ..control.lbnmpc import LBNMPC
+    from ..control.lbnmpc import DEFAULT_LEARN, LBNMPC, oracle_parameters
 
+    if opts.pop("oracle", False):  # the truth plant's parameters, frozen; no current here
+        opts["freeze_alpha"] = True
+        opts["alpha0"] = oracle_parameters(platform, opts.get("learn", DEFAULT_LEARN))
+    preset = opts.pop("preset", None)
+    if preset is not None:
+        return LBNMPC.preset(preset, platform, reference, **opts)
     return LBNMPC(platform, reference, **opts)
+
+
+def learned(spec: dict[str, Any]) -> bool:
+    """Whether a variant learns (an LB-NMPC that is neither frozen nor the oracle)."""
+    return spec.get("kind") == "lbnmpc" and not spec.get("oracle") and not spec.get("freeze_alpha")
+
+
+def oracle_ratios(metrics: dict[str, Any]) -> dict[str, dict[str, float]]:
+    """Each learned variant's mean error over the oracle's, per configuration: the ratio of
+    the means over the same (paired) seeds."""
+    out: dict[str, dict[str, float]] = {}
+    for cfg, row in metrics["configs"].items():
+        orc = row.get(ORACLE)
+        if not orc:
+            continue
+        om = dict(zip(orc["seeds"], orc["mean_errors_m"]))
+        for c, summ in row.items():
+            if c == ORACLE or c not in CONTROLLERS or not learned(CONTROLLERS[c]):
+                continue
+            pairs = [(e, om[s]) for s, e in zip(summ["seeds"], summ["mean_errors_m"])
+                     if s in om and e is not None and om[s] is not None]
+            if pairs:
+                out.setdefault(c, {})[cfg] = float(np.mean([a for a, _ in pairs]) / np.mean([b for _, b in pairs]))
+    return out
 
 
 def run_one(config: str, controller: str, seed: int, duration: float | None = None) -> RunResult:
@@ -208,7 +256,7 @@ def paper_config(reps: int = 10, seed: int = 0, quick: bool = False,
     if quick:
         reps = 1
         duration = duration or 40.0
-        controllers = controllers or ("lbnmpc", "lbnmpc_frozen", "baseline")
+        controllers = controllers or ("lbnmpc", "oracle", "lbnmpc_frozen", "baseline")
     controllers = list(controllers or DEFAULT_SET)
     for c in controllers:
         if c not in CONTROLLERS:

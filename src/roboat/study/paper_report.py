@@ -38,38 +38,50 @@ def _error_cell(s: dict[str, Any] | None, reps: int) -> str:
 
 
 _NOTES = {
-    "lbnmpc": "`lbnmpc` is LB-NMPC as we ship it: the paper's NMHE and NMPC with tuned weights, "
-              "the hold-thrust input reference and a small NMHE process noise. It is the column to "
-              "compare with `paper (pool)`.",
-    "lbnmpc_paper": "`lbnmpc_paper` is the paper's cost as printed (weights (26), no input "
-                    "reference): holding 0.2 m/s costs more than the position error, so the "
-                    "platform follows the moving reference metres behind. This is the known "
-                    "problem of the literal cost (also measured in acados, IPOPT and do-mpc), not "
-                    "a solver failure; `lbnmpc` penalises tau - tau_ref instead.",
-    "lbnmpc_frozen": "`lbnmpc_frozen` keeps alpha = 1: the right model for the single hull (where "
-                     "it beats learning: alpha-hat is noisy sample to sample), 0.3-0.7 m off on "
-                     "the others: the value of learning.",
+    "lbnmpc": "`lbnmpc` is LB-NMPC as we ship it: the NMHE (carried-forward arrival cost) learns "
+              "the platform's input gains and yaw damping ratio (exact for any platform of "
+              "identical hulls) and the water current; the NMPC uses the hold-thrust input "
+              "reference. It is the column to compare with `paper (pool)`.",
+    "oracle": "`oracle` is the default controller given the truth plant's model (the input gains "
+              "and yaw damping ratio of the platform, the current) with nothing learned: the floor "
+              "of the learned variants (their ratios to it are tabled above).",
+    "lbnmpc_ekf": "`lbnmpc_ekf` replaces the NMHE by an extended Kalman filter with the parameters "
+                  "as augmented states and the same noise model (the classical peer).",
+    "lbnmpc_no_current": "`lbnmpc_no_current` does not estimate the current: in still water the "
+                         "difference to `lbnmpc` is what offset-free tracking costs.",
+    "lbnmpc_legacy": "`lbnmpc_legacy` is the default before issue 13: one alpha, the `tuned` "
+                     "weights, process noise 0.02 m/s per sample, the fixed arrival cost.",
+    "lbnmpc_alpha": "`lbnmpc_alpha` learns the paper's one alpha with the default estimator: one "
+                    "alpha cannot represent a multi-hull platform.",
+    "lbnmpc_paper": "`lbnmpc_paper` is the paper's formulation as printed (one alpha, weights (26), "
+                    "no input reference, exact-model NMHE with the fixed arrival cost): holding "
+                    "0.2 m/s costs more than the position error, so the platform follows the "
+                    "moving reference metres behind. This is the known problem of the literal "
+                    "cost (also measured in acados, IPOPT and do-mpc), not a solver failure; "
+                    "`lbnmpc` penalises tau - tau_ref instead.",
+    "lbnmpc_frozen": "`lbnmpc_frozen` keeps the parameters at a single hull: the right model for "
+                     "the single hull, far off on the others: the value of learning.",
     "baseline": "`baseline` is line-of-sight guidance with PID surge and heading.",
     "baseline_sway": "`baseline_sway` adds a PI loop on the cross-track error through the sway "
                      "thrusters and is given the hull count for its feed-forward: a strong, "
                      "low-bandwidth, fully actuated PID; it is the one to beat.",
-    "lbnmpc_no_pn": "`lbnmpc_no_pn` is the paper's exact-model NMHE: on multi-hull platforms one "
-                    "alpha cannot fit the data and the state estimate is biased.",
+    "lbnmpc_no_pn": "`lbnmpc_no_pn` is the default without the NMHE's process noise (an exact "
+                    "model trusted completely).",
     "lbnmpc_trans_yaw": "`lbnmpc_trans_yaw` learns separate alphas for translation and yaw.",
     "lbnmpc_mass_damping": "`lbnmpc_mass_damping` learns the hull-count factor and separate yaw "
                            "inertia and damping factors (exact for any platform: compare the "
                            "learned values with the table above); once the NMHE has process "
                            "noise, estimation noise rather than model mismatch limits accuracy.",
-    "lbnmpc_window25": "`lbnmpc_window25` learns alpha over a 5 s NMHE window (25 samples) instead "
-                       "of the paper's 3 s: a smoother alpha-hat and less surge ripple for about "
-                       "0.1 ms more per sample; the default keeps the paper's window.",
+    "lbnmpc_window25": "`lbnmpc_window25` uses a 5 s NMHE window (25 samples) instead of the "
+                       "default 2 s; with the carried-forward arrival cost the window length "
+                       "matters little (the arrival cost carries the older samples).",
 }
 
 
 def summary_markdown(metrics: dict[str, Any]) -> str:
     """The ``summary.md`` of ``roboat paper``: our results beside the paper's, every column
     explained, failures and a partial result marked."""
-    from .experiments import CONTROLLERS, PAPER_MEAN_ERROR, PAPER_STEP_MS
+    from .experiments import CONTROLLERS, PAPER_MEAN_ERROR, PAPER_STEP_MS, oracle_ratios
 
     reps = int(metrics["reps"])
     lines = ["# roboat paper — simulated reproduction of Kayacan et al., Sec. IV-B", ""]
@@ -113,6 +125,18 @@ def summary_markdown(metrics: dict[str, Any]) -> str:
         cells = [_error_cell(row.get(c, {}).get("mean_error_stats"), reps) for c in ctls]
         paper = PAPER_MEAN_ERROR.get(cfg)
         lines.append(f"| {cfg} | {_fmt(paper)} | " + " | ".join(cells) + " |")
+    ratios = oracle_ratios(metrics)
+    if ratios:
+        cfgs = list(metrics["configs"])
+        lines += ["", "## Learning against the oracle", "",
+                  "Each learned variant's mean error divided by the oracle's (`oracle`: the default "
+                  "controller and estimator with the model parameters frozen at the truth plant's "
+                  "values and the current known; the ratio of the means over the same seeds; 1 = "
+                  "learning costs nothing):", "",
+                  "| variant | " + " | ".join(cfgs) + " |", "|---|" + "---|" * len(cfgs)]
+        for c in ctls:
+            if c in ratios:
+                lines.append(f"| {c} | " + " | ".join(_fmt(ratios[c].get(g), ".3f") for g in cfgs) + " |")
     lines += [
         "", "## Learned parameters, thrust and compute per cell", "",
         "- `alpha (last 30 s)`: the learned alpha-hat averaged over each run's last 30 s "

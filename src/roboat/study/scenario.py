@@ -50,18 +50,20 @@ is unknown (the message lists the keys of the kind).
     dt = 0.2                 # control period (s), > 0 and >= plant.dt
     horizon = 15             # integer >= 1 (baseline: unused)
     alpha0 = 1.0             # initial learned parameter(s): number or list (baseline: unused)
-    learn = "alpha"          # lbnmpc: alpha | alpha_trans_yaw | mass_damping
-    weights = "tuned"        # lbnmpc: tuned | paper
+    learn = "gains"          # lbnmpc: gains | mass_damping | alpha | alpha_trans_yaw
+    weights = "default"      # lbnmpc: default | tuned | paper
     input_reference = "hold" # lbnmpc: hold | zero
     freeze_alpha = false     # lbnmpc: true keeps the parameters at alpha0 (no learning)
     # tau_max = 40.0         # lbnmpc: bound on |tau_i| (N, N, N m), > 0; omitted: 40 for one
     #                          hull, scaled per axis by the platform's thrust capacity
     integrator_steps = 1     # lbnmpc: RK4 steps per sample, integer >= 1
-    mhe_horizon = 15         # lbnmpc: NMHE window (samples) if not horizon, integer >= 2
-    estimate_current = false # lbnmpc: learn the water current too (offset-free in a current)
+    # mhe_horizon = 10       # lbnmpc: NMHE window (intervals), integer >= 2; omitted: 10 with
+    #                          the propagated arrival cost, else horizon
+    estimate_current = true  # lbnmpc: learn the water current too (offset-free in a current)
+    estimator = "nmhe"       # lbnmpc: nmhe | ekf (the extended Kalman filter peer)
     detect_failures = true   # lbnmpc: find thrusters that give no force from the input stream
     param_filter = 0.0       # lbnmpc: time constant (s) smoothing alpha-hat for the NMPC, >= 0
-    # process_noise = [0.0, 0.0, 0.0, 0.02, 0.02, 0.02]  # lbnmpc: NMHE per-sample process sigma
+    # process_noise = [0.0, 0.0, 0.0, 0.001, 0.001, 0.001]  # lbnmpc: NMHE per-sample process sigma
     #                          of (E, N, psi, u, v, r), >= 0 (this is the default; all zeros =
     #                          the paper's exact-model NMHE)
     # sigma = [0.05, 0.05, 0.07, 0.01]    # lbnmpc: NMHE measurement sigma, > 0 (the paper's)
@@ -158,7 +160,8 @@ _PATH_KEYS = {"racetrack": ("straight", "radius", "direction", "laps", "start"),
               "figure8": ("radius", "laps", "start"), "waypoints": ("points", "corner_radius")}
 _CTRL_KEYS = {"lbnmpc": ("learn", "weights", "input_reference", "freeze_alpha", "tau_max",
                          "integrator_steps", "process_noise", "sigma", "area", "speed_limits",
-                         "mhe_horizon", "estimate_current", "detect_failures", "param_filter"),
+                         "mhe_horizon", "estimate_current", "detect_failures", "param_filter",
+                         "estimator"),
               "baseline": ("lookahead", "sway")}
 
 
@@ -297,14 +300,15 @@ class ControllerConfig:
     dt: float = _f(0.2, _num(gt=0))
     horizon: int = _f(15, _int(1, MAX_HORIZON))
     alpha0: float | _Vec = _f(1.0, _alpha0)
-    learn: str | None = _f("alpha", _learn)
-    weights: str | None = _f("tuned", _choice("tuned", "paper"))
+    learn: str | None = _f(None, _learn)
+    weights: str | None = _f(None, _choice("default", "tuned", "paper"))
     input_reference: str | None = _f("hold", _choice("hold", "zero"))
     freeze_alpha: bool | None = _f(False, _bool)
     tau_max: float | None = _f(None, _num(gt=0))
     integrator_steps: int | None = _f(1, _int(1, MAX_INTEGRATOR_STEPS))
     mhe_horizon: int | None = _f(None, _int(2, MAX_HORIZON))
-    estimate_current: bool | None = _f(False, _bool)
+    estimate_current: bool | None = _f(None, _bool)
+    estimator: str | None = _f(None, _choice("nmhe", "ekf"))
     detect_failures: bool | None = _f(True, _bool)
     param_filter: float | None = _f(0.0, _num(ge=0))
     process_noise: _Vec | None = _f(None, _vec(6, "(E, N, psi, u, v, r)", 0, strict=False))
@@ -385,8 +389,8 @@ class Scenario:
                 return BaselineController(platform, reference, lookahead=c.lookahead or 0.5,
                                           sway=bool(c.sway))
             from ..model.dynamics import PARAMETER_SETS
-            from ..control.lbnmpc import LBNMPC
-            n = PARAMETER_SETS[c.learn or "alpha"].n
+            from ..control.lbnmpc import DEFAULT_LEARN, LBNMPC
+            n = PARAMETER_SETS[c.learn or DEFAULT_LEARN].n
             alpha0 = np.broadcast_to(np.atleast_1d(np.asarray(c.alpha0, dtype=float)), (n,))
             kw = {k: getattr(c, k) for k in _CTRL_KEYS["lbnmpc"] if getattr(c, k) is not None}
             return LBNMPC(platform, reference, dt=c.dt, horizon=c.horizon, alpha0=alpha0.copy(),
@@ -459,7 +463,9 @@ def _read_controller(src: str, data: Any) -> ControllerConfig:
     if kind == "baseline":
         return ControllerConfig(**{**dict.fromkeys(_CTRL_KEYS["lbnmpc"]), **v})
     from ..model.dynamics import PARAMETER_SETS
-    pset = PARAMETER_SETS[v["learn"]]
+    from ..control.lbnmpc import DEFAULT_LEARN
+
+    pset = PARAMETER_SETS[v["learn"] or DEFAULT_LEARN]
     a = np.atleast_1d(np.asarray(v["alpha0"], dtype=float))
     if a.size not in (1, pset.n) or np.any(a < pset.lower) or np.any(a > pset.upper):
         lims = ", ".join(f"{n} in [{lo:g}, {hi:g}]" for n, lo, hi in

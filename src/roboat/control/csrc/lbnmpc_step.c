@@ -57,9 +57,14 @@ int rb_lb_feedback(rb_lb* s) {
     if (RB_RULE(rb_r_gate, s, arg, res)) return RB_PY_START;
     if (!(flags[0] != 0.0)) return RB_PY_START;
     {
+      double level[3] = {s->filter_state[0], ctr[0], s->walk_settings[1]}, lv;
+      const double* a3[5] = {vals, ok, zN, s->w_meas, level};
+      double* r3[1] = {&lv};
       const double* a2[5] = {pN, vals, ok, zN, s->w_meas};
       double* r2[1] = {out};
+      if (RB_RULE(rb_r_innovation, s, a3, r3)) return RB_PY_START;
       if (RB_RULE(rb_r_mhe_measured, s, a2, r2)) return RB_PY_START;
+      s->filter_state[0] = lv;
       memcpy(pN, out, sizeof(double) * npe);
     }
     s->counters[RB_GATE_REJECTED_RUN] = (long long)flags[2];
@@ -79,8 +84,9 @@ int rb_lb_feedback(rb_lb* s) {
     if (RB_RULE(rb_r_clip_velocity, s, arg, res)) return RB_PY_ESTIMATE;
     memcpy(s->z_hat, zc, sizeof(double) * nz);
   }
-  /* 3. NMPC from the estimate */
+  /* 3. NMPC from the state estimate; the parameters are recorded for its next preparation */
   memcpy(c->x0, s->z_hat, sizeof(double) * c->nx);
+  memcpy(s->p_model, s->z_hat + c->nx, sizeof(double) * (nz - c->nx));
   s->mpc_failed = s->mpc_feedback(c, 1, 0) < 1;
   if (s->mpc_failed) { /* the shifted previous plan, inside the bounds */
     const double* arg[3] = {c->U, c->lbu, c->ubu};
@@ -96,6 +102,13 @@ int rb_lb_feedback(rb_lb* s) {
     if (failed != 0.0) s->lb_counters[RB_LB_SOLVER_FAILURES] += 1;
   }
   for (i = 0; i < 3; ++i) s->tau[i] = c->U[i];
+  {
+    double run = (double)s->lb_counters[RB_LB_SATURATED_RUN], run2;
+    const double* arg[3] = {s->tau, c->ubu, &run};
+    double* res[1] = {&run2};
+    if (RB_RULE(rb_r_saturated, s, arg, res)) return RB_PY_TAU;
+    s->lb_counters[RB_LB_SATURATED_RUN] = (long long)run2;
+  }
   t2 = rb_now();
   s->times[1] = t2 - t1;
   if (!(isfinite(s->tau[0]) && isfinite(s->tau[1]) && isfinite(s->tau[2]))) return RB_PY_TAU;
@@ -151,7 +164,13 @@ int rb_lb_prepare(rb_lb* s) {
     if (RB_RULE(rb_r_mhe_sent, s, arg, res)) return 19;
     memcpy(pN, out, sizeof(double) * npe);
   }
-  rc = s->mhe_shift(e, (int)npe, 0);
+  if (s->arrival) { /* the random walk of this shift's arrival update, into P0's tail */
+    double thr[2] = {s->filter_state[0], s->walk_settings[0]};
+    const double* arg[2] = {s->walk, thr};
+    double* res[2] = {e->P0 + nz * (nz + 1), e->P0 + nz * (nz + 2)};
+    if (RB_RULE(rb_r_walk, s, arg, res)) return 19;
+  }
+  rc = s->mhe_shift(e, (int)npe, (int)s->arrival);
   if (rc) return 10 + rc;
   {
     const double* arg[2] = {e->X + Ne * nz, s->w_meas};
@@ -175,6 +194,19 @@ int rb_lb_prepare(rb_lb* s) {
     if (RB_RULE(rb_r_mpc_terminal, s, arg, res)) return 29;
     memcpy(pm, out, sizeof(double) * npc);
     memcpy(pn, out2, sizeof(double) * npc);
+  }
+  { /* every stage linearised with the latest estimate, headings on the plan's branch */
+    double psi[2] = {c->X[2], c->P[2]}, turns;
+    const double* a1[1] = {psi};
+    double* r1[1] = {&turns};
+    const double* arg[3] = {0, s->p_model, &turns};
+    double* res[1] = {out};
+    if (RB_RULE(rb_r_turns, s, a1, r1)) return 29;
+    for (i = 0; i <= Nc; ++i) {
+      arg[0] = c->P + i * npc;
+      if (RB_RULE(rb_r_mpc_stage, s, arg, res)) return 29;
+      memcpy(c->P + i * npc, out, sizeof(double) * npc);
+    }
   }
   rc = s->mpc_prepare(c, 0, 0);
   if (rc) return 20 + rc;

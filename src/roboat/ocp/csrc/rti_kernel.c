@@ -49,6 +49,10 @@ int rb_term_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casa
 int rb_init(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int rb_init_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w);
 #endif
+#ifdef RB_HAS_ARRIVAL /* generated from roboat.ocp.rti_functions.arrival_function */
+int rb_arrival(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int rb_arrival_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w);
+#endif
 
 /* Dot product; the pragma lets the compiler vectorise the sum (-fopenmp-simd). */
 static inline double rb_dot(rb_int n, const double* a, const double* b) {
@@ -70,6 +74,9 @@ rb_int roboat_work_size(const rb_int* d) {
 #ifdef RB_HAS_INIT
   rb_init_work(&a, &r, &iw, &w); if (iw > tot_iw) tot_iw = iw; if (w > tot_w) tot_w = w;
 #endif
+#ifdef RB_HAS_ARRIVAL
+  rb_arrival_work(&a, &r, &iw, &w); if (iw > tot_iw) tot_iw = iw; if (w > tot_w) tot_w = w;
+#endif
   /* per stage: xn, A, B, r, Jx, Ju ; plus Y (2 x ncol x NXP), lam (2 NXP), rho, casadi work */
   return N_ * RB_PER + (NRN + NRN * NX) + (NR0 + NR0 * NX) + 2 * NCOL * NXP + 2 * NXP
          + N_ * NR + NRN + NCOL + (rb_int)tot_w + (rb_int)tot_iw + 64;
@@ -83,6 +90,9 @@ static casadi_int* rb_iw(double* cw) {
   rb_term_work(&a, &r, &iw, &w); if (w > tot_w) tot_w = w;
 #ifdef RB_HAS_INIT
   rb_init_work(&a, &r, &iw, &w); if (w > tot_w) tot_w = w;
+#endif
+#ifdef RB_HAS_ARRIVAL
+  rb_arrival_work(&a, &r, &iw, &w); if (w > tot_w) tot_w = w;
 #endif
   return (casadi_int*)(cw + tot_w);
 }
@@ -528,15 +538,18 @@ int roboat_prepare_full(const rb_int* d, const double* X, const double* U, const
 }
 
 /* Moving-horizon shift of an estimator: apply the pending update, keep x_1 as the arrival
- * prior (P0[0:nx]), predict one interval past the window with zero disturbance, shift, and
- * clear the new last stage's parameters from column c0 on (no data yet). */
+ * prior (P0[0:nx]; keep_prior: P0 already holds the new prior), predict one interval past
+ * the window with zero disturbance, shift, and clear the new last stage's parameters from
+ * column c0 on (no data yet). */
 int roboat_mhe_shift(const rb_int* d, double* X, double* U, double* P, double* P0,
                      const double* G, const double* gx, const double* dw, int has_pending,
-                     int* act, rb_int c0, double* zeros_u, double* xlast, double* work) {
+                     int* act, rb_int c0, double* zeros_u, double* xlast, double* work,
+                     int keep_prior) {
   rb_int i;
   int rc = roboat_shift(d, X, U, P, G, gx, dw, 0, has_pending, 0, act, 0, work);
   if (rc) return rc;
-  for (i = 0; i < NX; ++i) P0[i] = X[NX + i];
+  if (!keep_prior)
+    for (i = 0; i < NX; ++i) P0[i] = X[NX + i];
   rc = roboat_dyn(d, X + N_ * NX, zeros_u, P + N_ * NP, xlast, work);
   if (rc) return rc;
   rc = roboat_shift(d, X, U, P, G, gx, dw, 0, 0, 1, act, xlast, work);

@@ -154,11 +154,36 @@ int roboat_ocp_shift(rb_ocp* o, int fixed_x0, int do_shift) {
                       do_shift == 2 ? o->xlast : 0, o->work);
 }
 
-/* Estimator shift (roboat_mhe_shift) clearing the new last stage's parameters from c0. */
+#ifdef RB_HAS_ARRIVAL
+/* The filtering update of the arrival cost (the generated rb_arrival, see
+ * roboat.ocp.rti_functions.arrival_function) into P0 = [m, W, q_abs, q_rel]; components
+ * held by equal bounds are conditioned on. 0: updated, else P0 is unchanged. */
+static int rb_arrival_update(rb_ocp* o) {
+  double held[NX], m1[NX], W1[NX * NX], ok = 0.0;
+  const double* arg[5] = {o->X, o->U, o->P, o->P0, held};
+  double* res[3] = {m1, W1, &ok};
+  double* cw = o->work + RB_PER;
+  rb_int i;
+  for (i = 0; i < NX; ++i) held[i] = o->lbx0[i] == o->ubx0[i];
+  if (rb_arrival(arg, res, rb_iw(cw), cw, 0) || !(ok != 0.0)) return 1;
+  memcpy(o->P0, m1, sizeof(double) * NX);
+  memcpy(o->P0 + NX, W1, sizeof(double) * NX * NX);
+  return 0;
+}
+#endif
+
+/* Estimator shift (roboat_mhe_shift) clearing the new last stage's parameters from c0.
+ * b = 1: the arrival prior by the filtering update (where it is not defined, the smoothed
+ * x_1 with the weight kept); b = 0: the smoothed x_1. */
 int roboat_ocp_mhe_shift(rb_ocp* o, int c0, int b) {
-  (void)b;
+  int keep = 0;
   rb_apply_pending(o, 0);
   o->prepared = 0;
+#ifdef RB_HAS_ARRIVAL
+  if (b == 1) keep = rb_arrival_update(o) == 0;
+#else
+  (void)b;
+#endif
   return roboat_mhe_shift(o->dims, o->X, o->U, o->P, o->P0, o->G, o->gx, o->dw, 0, o->act, c0,
-                          o->zero_u, o->xlast, o->work);
+                          o->zero_u, o->xlast, o->work, keep);
 }
