@@ -223,7 +223,9 @@ def test_ekf_peer_learns_the_l3_and_tracks_like_the_nmhe():
     runs = {}
     for est in ("nmhe", "ekf"):
         ctrl = LBNMPC(pf, ref, estimator=est, tau_max=40.0)
-        assert ctrl.native == (est == "nmhe")
+        from roboat.ocp.build import native_available
+
+        assert ctrl.native == (est == "nmhe" and native_available())
         plant = Plant(pf, x0=np.array([*ref.start_pose, 0, 0, 0]))
         runs[est] = run_closed_loop(plant, Sensors(seed=2), ctrl, ref, ref.end_time).metrics()
     m = runs["ekf"]
@@ -232,6 +234,7 @@ def test_ekf_peer_learns_the_l3_and_tracks_like_the_nmhe():
     assert m["mean_error_m"] < 1.25 * runs["nmhe"]["mean_error_m"]
 
 
+@pytest.mark.requires_cc  # the spin is reproduced on the native arithmetic (chaotic at rounding)
 def test_saturated_spin_is_left_by_a_cold_restart():
     """L3 without the current estimate, seed 5: an early gain estimate 20x too small spins
     the platform with every thrust axis saturated; the watchdog restarts the NMPC and the

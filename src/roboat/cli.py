@@ -19,6 +19,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
+from . import interrupts
 from ._version import __version__
 from .model.platform import SHAPES, PlatformError
 
@@ -536,7 +537,13 @@ _SIGNALS: list[str] = []  # the signals received by this main() call
 
 def _on_sigterm(signum: int, frame: Any) -> None:
     _SIGNALS.append("SIGTERM")
+    interrupts.request("SIGTERM")
     raise _Terminated("SIGTERM")
+
+
+def _on_sigint(signum: int, frame: Any) -> None:
+    interrupts.request("SIGINT")
+    raise KeyboardInterrupt("SIGINT")
 
 
 def _signal_word() -> str:
@@ -581,9 +588,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
     _SIGNALS.clear()
-    previous = None
+    interrupts.clear()
+    previous = previous_int = None
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
+        if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            previous_int = signal.signal(signal.SIGINT, _on_sigint)
     try:
         return _COMMANDS[args.command](args)
     except KeyboardInterrupt:
@@ -608,6 +618,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        if previous_int is not None:
+            signal.signal(signal.SIGINT, previous_int)
 
 
 if __name__ == "__main__":

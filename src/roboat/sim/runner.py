@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from ..model.reference import Reference
+from .. import interrupts
 from ..control.command import Command, Controller
 from ..model.results import RunResult
 from .limits import check_run_size, diverged
@@ -278,12 +279,17 @@ def run_closed_loop(
             k_done = k + 1
             if progress is not None:
                 progress(k_done / K)
+            interrupts.check()  # a signal that a guard swallowed stops the run here
         completed = True
     except KeyboardInterrupt as exc:
         meta["interrupted"] = True
         meta["error"] = f"interrupted ({str(exc) or type(exc).__name__})"
     except Exception as exc:  # noqa: BLE001 - the run's data must survive any failure
-        meta["error"] = str(exc) if meta.get("diverged") else f"{type(exc).__name__}: {exc}"
+        if interrupts.requested():  # a signal that surfaced as another error inside C code
+            meta["interrupted"] = True
+            meta["error"] = f"interrupted ({interrupts.requested()})"
+        else:
+            meta["error"] = str(exc) if meta.get("diverged") else f"{type(exc).__name__}: {exc}"
     meta["completed"] = completed
     alpha = alpha_buf[:k_done]
     sl = slice(0, k_done)
