@@ -29,7 +29,7 @@ from ..model.vessel import ROBOAT_HULL, Hull
 from . import rules
 from .gating import GatedEstimator
 from .mhe import PAPER_ARRIVAL_VAR, PAPER_SIGMA
-from .rules import DROPPED, FLOAT, MISSING_RUN, REJECTED, REJECTED_RUN, SAMPLES, TAU_CORRECTIONS
+from .rules import FLOAT, MISSING_RUN, REJECTED_RUN, SAMPLES, TAU_CORRECTIONS
 
 __all__ = ["EKF"]
 
@@ -188,13 +188,7 @@ class EKF(GatedEstimator):
                 self._predict(np.asarray(t_m))
                 c[TAU_CORRECTIONS] += 1
         pred = rules.measurement(self.z.tolist())
-        vals, ok, _, bad, c[REJECTED_RUN], c[MISSING_RUN] = rules.gate(
-            [float(v) for v in y[:_NY]], pred, int(c[SAMPLES]), int(c[REJECTED_RUN]),
-            int(c[MISSING_RUN]), self.settings, FLOAT)
-        if bad:
-            c[REJECTED] += 1
-        if not (ok[0] and ok[1] and ok[2]):
-            c[DROPPED] += 1
+        vals, ok, _ = self._gate(y, pred)
         idx = [i for i in range(_NY) if ok[i]]
         if idx:
             H = self._H[idx]

@@ -13,7 +13,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .rules import DROPPED, GATE_COUNTERS, REJECTED, SAMPLES, TAU_CORRECTIONS, GateSettings
+from .rules import (DROPPED, FLOAT, GATE_COUNTERS, MISSING_RUN, REJECTED, REJECTED_RUN, SAMPLES,
+                    TAU_CORRECTIONS, GateSettings, gate)
 
 __all__ = ["GatedEstimator"]
 
@@ -33,6 +34,19 @@ class GatedEstimator:
         :attr:`resync_after`."""
         self.gates = tuple(gates)  # type: ignore[assignment]
         self.resync_after = resync_after
+
+    def _gate(self, y: Sequence[float], pred: list[float]) -> tuple[list, list, bool]:
+        """The gate on the newest measurement (:func:`~roboat.control.rules.gate`) with the
+        counters updated; returns ``(vals, ok, all_used)``."""
+        c = self.counters
+        vals, ok, all_used, bad, c[REJECTED_RUN], c[MISSING_RUN] = gate(
+            [float(v) for v in y[:4]], pred, int(c[SAMPLES]), int(c[REJECTED_RUN]),
+            int(c[MISSING_RUN]), self.settings, FLOAT)
+        if bad:
+            c[REJECTED] += 1
+        if not (ok[0] and ok[1] and ok[2]):
+            c[DROPPED] += 1
+        return vals, ok, all_used
 
     @property
     def settings(self) -> GateSettings:

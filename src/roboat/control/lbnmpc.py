@@ -28,7 +28,7 @@ from .clock import STAMP_TOLERANCE, is_planned_sample
 from .command import Command
 from .fdi import ThrusterMonitor
 from .mhe import NMHE, PAPER_SIGMA
-from .native_sample import DONE, PY_ESTIMATE, PY_START, PY_TAU, SAMPLE_COUNTERS, NativeSample
+from .native_sample import DONE, PY_ESTIMATE, PY_START, SAMPLE_COUNTERS, NativeSample
 from .nmpc import NMPC, Weights
 from .rules import FLOAT
 
@@ -610,7 +610,7 @@ class LBNMPC:
         # the plan's clock follows the stamps' mean offset (a running mean at first): 0 for
         # exact stamps
         gain = max(_CLOCK_GAIN, 1.0 / (self._k + 2))
-        if j == self._k and abs(off) <= STAMP_TOLERANCE * dt:
+        if j == self._k and is_planned_sample(t, self._plan_time(j), dt):
             self._unplanned_run = 0
             self._anchor += gain * off
             return _PLANNED, self._plan_time(j)

@@ -26,8 +26,7 @@ from ..ocp.problem import LsqOcp
 from ..ocp.rti import RtiSolver
 from . import rules
 from .gating import GatedEstimator
-from .rules import (DROPPED, FLOAT, MHE_STAGE, MISSING_RUN, REJECTED, REJECTED_RUN, SAMPLES,
-                    TAU_CORRECTIONS)
+from .rules import FLOAT, MHE_STAGE, MISSING_RUN, REJECTED_RUN, SAMPLES, TAU_CORRECTIONS
 
 __all__ = ["NMHE", "PAPER_ARRIVAL_VAR", "PAPER_SIGMA", "DEFAULT_ADAPTIVE_WALK"]
 
@@ -187,7 +186,7 @@ class NMHE(GatedEstimator):
 
     # ------------------------------------------------------------------ model
     def _build(self, steps: int) -> LsqOcp:
-        nz, npar, hull, pset = self.nz, self.pset.n, self.hull, self.pset
+        nz, hull, pset = self.nz, self.hull, self.pset
         nw = int(self._w_idx.size)
         z = ca.SX.sym("z", nz)
         w = ca.SX.sym("w", nw)
@@ -354,13 +353,7 @@ class NMHE(GatedEstimator):
         if tau_measured is not None and c[SAMPLES]:
             self._use_measured_tau(tau_measured)
         pred = rules.measurement(s.x[-1].tolist())
-        vals, ok, all_used, bad, c[REJECTED_RUN], c[MISSING_RUN] = rules.gate(
-            [float(v) for v in y[:_NY]], pred, int(c[SAMPLES]), int(c[REJECTED_RUN]),
-            int(c[MISSING_RUN]), self.settings, FLOAT)
-        if bad:
-            c[REJECTED] += 1
-        if not (ok[0] and ok[1] and ok[2]):
-            c[DROPPED] += 1
+        vals, ok, all_used = self._gate(y, pred)
         ws = self.walk_settings
         self.filter_state[0] = rules.innovation_level(vals, ok, pred, self.w_meas.tolist(),
                                                       float(self.filter_state[0]), int(c[SAMPLES]),

@@ -229,7 +229,7 @@ def _arrival_function(ocp: LsqOcp) -> ca.Function:
         for i in range(nx):
             W1[i][c] = col[i] if i >= c else 0.0
     ok = ca.logic_and(_all_positive(piv), _all_positive(piv2))
-    return ca.Function(f"rb_arrival", [x, u, p, p0, held],
+    return ca.Function("rb_arrival", [x, u, p, p0, held],
                        [ca.densify(ca.vertcat(*m1)), ca.densify(ca.vertcat(*[W1[i][j] for i in range(nx) for j in range(nx)])),
                         ca.densify(ca.vertcat(ok))], ["x0", "u0", "p", "p0", "held"], ["m1", "W1", "ok"])
 
