@@ -142,3 +142,23 @@ def test_animate_and_bench_stop_promptly(tmp_path: Path) -> None:
         assert p.poll() is None
         rc, dt = _stop(p, signal.SIGINT)
     assert rc == 130 and dt < EXIT_WITHIN
+
+
+def test_an_error_after_a_recorded_signal_is_the_interruption(monkeypatch: pytest.MonkeyPatch,
+                                                              capsys: pytest.CaptureFixture) -> None:
+    """A KeyboardInterrupt rewrapped by library code (matplotlib raised ValueError) exits 130."""
+    from roboat import cli, interrupts
+
+    def rewrapped(args: object) -> int:
+        interrupts.request("SIGINT")
+        raise ValueError("Invalid affine transformation matrix")
+
+    monkeypatch.setitem(cli._COMMANDS, "cache", rewrapped)
+    assert cli.main(["cache"]) == cli.EXIT_INTERRUPTED
+    assert "interrupted" in capsys.readouterr().err
+
+    def plain(args: object) -> int:
+        raise ValueError("bad value")
+
+    monkeypatch.setitem(cli._COMMANDS, "cache", plain)
+    assert cli.main(["cache"]) == cli.EXIT_USAGE  # no signal: the error is the user's

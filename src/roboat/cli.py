@@ -595,7 +595,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
             previous_int = signal.signal(signal.SIGINT, _on_sigint)
     try:
-        return _COMMANDS[args.command](args)
+        try:
+            return _COMMANDS[args.command](args)
+        except Exception:
+            # a handler's KeyboardInterrupt raised inside library code can come out as some
+            # other error (matplotlib: "Invalid affine transformation matrix"): after a
+            # recorded signal, any error is the interruption
+            if interrupts.requested() is not None:
+                raise KeyboardInterrupt(interrupts.requested()) from None
+            raise
     except KeyboardInterrupt:
         sys.stderr.write(f"\n{_PROG}: {_signal_word()}\n")
         return _interrupt_status()

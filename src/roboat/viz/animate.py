@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import interrupts
 from ..model.platform import Platform
 from ..model.results import RunResult
 
@@ -127,6 +128,7 @@ def animate_run(run: str | Path | RunResult, out: str | Path, fps: float = 10.0,
     try:
         with writer.saving(fig, str(tmp), dpi):
             for k in frames:
+                interrupts.check()  # a recorded Ctrl-C / SIGTERM stops between frames
                 draw(int(k))
                 writer.grab_frame()
         tmp.replace(out)
