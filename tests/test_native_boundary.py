@@ -98,7 +98,8 @@ def test_bad_arrays_do_not_reach_the_native_sample() -> None:
     m = ctrl.mhe
     kw = dict(settings=m.settings_array, w_meas=m.w_meas, gate_counters=m.counters,
               filter_state=m.filter_state, walk=m.walk_array, walk_settings=m.walk_settings,
-              arrival=True, q_run=ctrl.mpc.q_run, p_model=ctrl.mpc.p_model, tau_sent=np.zeros(3),
+              arrival=True, newest_W=m.newest_W, still_settings=m.still_settings,
+              carry=m.carry_function(), q_run=ctrl.mpc.q_run, p_model=ctrl.mpc.p_model, tau_sent=np.zeros(3),
               counters=np.zeros(5, np.int64), allocator=ctrl.allocator)
     NativeSample(ctrl.mhe.solver.kernel, ctrl.mpc.solver.kernel, **kw)
     ro = np.zeros(3)

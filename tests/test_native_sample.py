@@ -36,6 +36,8 @@ CASES = {
     "paper_fixed_arrival": dict(shape="L3", T=16.0, learn="alpha", arrival="fixed",
                                 estimate_current=False),
     "no_current": dict(shape="back_to_front", T=16.0, estimate_current=False),
+    # the still-water test in a small current (its probability moves through (0, 1))
+    "still_water_small_current": dict(shape="L3", T=30.0, plant=dict(current=(0.004, 0.0))),
 }
 
 
@@ -65,6 +67,8 @@ def test_native_sample_equals_python(name):
     assert ca.mhe.n_samples == cb.mhe.n_samples
     assert ca.mhe.innovation == pytest.approx(cb.mhe.innovation, abs=1e-11)
     np.testing.assert_allclose(ca.mhe.solver.p0, cb.mhe.solver.p0, rtol=0, atol=1e-9)
+    assert ca.still_water_probability == pytest.approx(cb.still_water_probability, abs=1e-11)
+    np.testing.assert_allclose(ca.mhe.newest_W, cb.mhe.newest_W, rtol=1e-9, atol=1e-9)
 
 
 def test_the_adaptive_walk_reacts_to_a_current_change():

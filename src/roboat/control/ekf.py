@@ -126,6 +126,11 @@ class EKF(GatedEstimator):
         self._tau_prev = np.zeros(3)
         self.ok = True
         """An EKF has no QP that can fail."""
+        self.filter_state = np.array([1.0, 0.0])
+        """(unused, the probability of still water) as the NMHE's."""
+        self.still_settings = np.zeros(len(rules.STILL_WATER_SETTINGS))
+        self._still_W = np.eye(nz).ravel()
+        self._still_w = [0.0] * _NY
 
     @property
     def x_hat(self) -> np.ndarray:
@@ -190,6 +195,13 @@ class EKF(GatedEstimator):
         pred = rules.measurement(self.z.tolist())
         vals, ok, _ = self._gate(y, pred)
         idx = [i for i in range(_NY) if ok[i]]
+        if self.still_settings[0]:  # the predicted covariance for the still-water test
+            try:
+                S = np.linalg.cholesky(self.P)
+                self._still_W = np.tril(np.linalg.solve(S, np.eye(self.nz))).ravel()
+            except np.linalg.LinAlgError:
+                self._still_W = np.zeros(self.nz * self.nz)  # not positive definite: the test is off
+            self._still_w = [float(self.w_meas[i]) if ok[i] else 0.0 for i in range(_NY)]
         if idx:
             H = self._H[idx]
             nu_ = np.asarray(vals)[idx] - np.asarray(pred)[idx]
@@ -220,6 +232,35 @@ class EKF(GatedEstimator):
         self._z_prev, self._P_prev = self.z.copy(), self.P.copy()
         self._tau_prev = np.asarray(tau_applied, dtype=float).copy()
         self._predict(self._tau_prev)
+
+    @property
+    def still_water_probability(self) -> float:
+        """The probability of still water after the last sample (0 when the test is off)."""
+        return float(self.filter_state[1])
+
+    @property
+    def still_water_on(self) -> bool:
+        """Whether the still-water test runs."""
+        return bool(self.still_settings[0])
+
+    def set_still_water(self, odds: float | None) -> None:
+        """As :meth:`roboat.control.mhe.NMHE.set_still_water` (with the filter's covariance)."""
+        nz = self.nz
+        if not odds or not self.pset.current or self.fixed_params:
+            self.still_settings[:] = 0.0
+            self.filter_state[1] = 0.0
+            return
+        if not (np.isfinite(odds) and odds > 0):
+            raise ValueError(f"still_water must be prior odds > 0, or None (got {odds!r})")
+        var = np.diag(self.initial_covariance)[nz - 2:]
+        self.still_settings[:] = (1.0, float(np.log(odds) + 0.5 * np.sum(np.log(var))))
+
+    def still_water_inputs(self) -> tuple[list[float], list[float], list[float], list[float], list[float]]:
+        """``(W, w_used, settings, lo, hi)`` of :func:`~roboat.control.rules.still_water`
+        for the newest sample (the predicted covariance before the last correction)."""
+        big = [1e20] * 6
+        return (self._still_W.tolist(), list(self._still_w), self.still_settings.tolist(),
+                [-v for v in big] + self.lower.tolist(), big + self.upper.tolist())
 
     @property
     def arrival_covariance(self) -> np.ndarray:

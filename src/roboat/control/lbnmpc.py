@@ -32,7 +32,7 @@ from .native_sample import DONE, PY_ESTIMATE, PY_START, SAMPLE_COUNTERS, NativeS
 from .nmpc import NMPC, Weights
 from .rules import FLOAT
 
-__all__ = ["LBNMPC", "DEFAULT_PROCESS_NOISE", "LEGACY_PROCESS_NOISE", "PRESETS", "oracle_parameters"]
+__all__ = ["LBNMPC", "DEFAULT_STILL_WATER", "DEFAULT_PROCESS_NOISE", "LEGACY_PROCESS_NOISE", "PRESETS", "oracle_parameters"]
 
 _HAVE_SENT, _FAILURES, _NATIVE, _PYTHON, _SATURATED = (SAMPLE_COUNTERS.index(n) for n in (
     "have_sent", "solver_failures", "native_samples", "python_samples", "saturated_run"))
@@ -76,6 +76,8 @@ paper shapes + 10 unseen cases + 6 currents x 3 seeds: 10 vs 15 changes the mean
 +1..3 %, the L3 recovery after an unlatch 6.0 -> 2.0 s)."""
 DEFAULT_LEARN = "gains"
 """The default learned parameter set (exact for platforms of identical hulls)."""
+DEFAULT_STILL_WATER = 0.3
+"""Prior odds of still water against a current (:func:`roboat.control.rules.still_water`)."""
 CURRENT_ARRIVAL_VAR = 2.5e-3
 """Initial variance of the learned current ((m/s)^2, sigma 0.05 m/s) with the propagated
 arrival cost."""
@@ -222,6 +224,12 @@ class LBNMPC:
         The NMHE's arrival cost (:class:`roboat.control.mhe.NMHE`): carried forward by the
         filtering update with a random walk on the parameters (default), or the paper's
         fixed weight (eq. 22).
+    still_water : float or None
+        Prior odds of still water (the current exactly zero) against a current, weighed
+        each sample by the still-water test (:func:`roboat.control.rules.still_water`): the
+        estimate the NMPC gets is the estimator's, conditioned on no current, with the
+        probability of still water (the estimator itself keeps learning the current).
+        Default :data:`DEFAULT_STILL_WATER`; None: off. Only with ``estimate_current``.
     estimator : {"nmhe", "ekf"}
         The state and parameter estimator: the NMHE (default) or its classical peer, an
         extended Kalman filter with the parameters as augmented states and the same noise
@@ -250,7 +258,8 @@ class LBNMPC:
                  estimate_current: bool = True, current_arrival_var: float | None = None,
                  detect_failures: bool = True, param_filter: float = 0.0,
                  native_sample: bool = True, arrival: str = "propagated",
-                 current_walk: float | None = None, estimator: str = "nmhe"):
+                 current_walk: float | None = None, estimator: str = "nmhe",
+                 still_water: float | None | str = "default"):
         if not isinstance(platform, Platform):
             raise TypeError(f"platform must be a roboat Platform (got {type(platform).__name__})")
         if not hasattr(reference, "sample"):
@@ -267,6 +276,13 @@ class LBNMPC:
         if (isinstance(integrator_steps, bool) or not isinstance(integrator_steps, (int, np.integer))
                 or integrator_steps < 1):
             raise ValueError(f"integrator_steps must be an integer >= 1 (got {integrator_steps!r})")
+        if isinstance(still_water, str):
+            if still_water != "default":
+                raise ValueError(f"still_water must be 'default', None or prior odds > 0 (got {still_water!r})")
+            still_water = DEFAULT_STILL_WATER
+        if still_water is not None and (isinstance(still_water, bool) or not isinstance(still_water, (int, float))
+                                        or not math.isfinite(still_water) or still_water <= 0):
+            raise ValueError(f"still_water must be prior odds > 0 (a number), or None (got {still_water!r})")
         if estimator not in ("nmhe", "ekf"):
             raise ValueError(f"estimator must be 'nmhe' or 'ekf' (got {estimator!r})")
         if arrival not in ("propagated", "fixed"):
@@ -342,6 +358,7 @@ class LBNMPC:
                             learn=learn, sigma=sigma, process_noise=process_noise, p_init=p_init,
                             fixed_params=freeze_alpha, integrator_steps=integrator_steps,
                             param_arrival_var=arrival_var, compiled=compiled, arrival=arrival)
+        self.mhe.set_still_water(still_water if estimate_current else None)
         self.mpc = NMPC(platform.hull, N=horizon, Ts=dt, learn=learn, weights=weights,
                         input_reference=input_reference, tau_max=tau_max, area=area,
                         speed_limits=speed_limits, integrator_steps=integrator_steps,
@@ -395,6 +412,7 @@ class LBNMPC:
                         ms.kernel, cs.kernel, settings=m.settings_array, w_meas=m.w_meas,
                         gate_counters=m.counters, filter_state=m.filter_state, walk=m.walk_array,
                         walk_settings=m.walk_settings, arrival=m.arrival == "propagated",
+                        newest_W=m.newest_W, still_settings=m.still_settings, carry=m.carry_function(),
                         q_run=self.mpc.q_run, p_model=self.mpc.p_model, tau_sent=self._tau_sent,
                         counters=self.counters, allocator=self._allocator)
                 except KernelUnavailable as exc:  # the kernels stay native; the sample runs in Python
@@ -658,6 +676,7 @@ class LBNMPC:
         if stage <= PY_ESTIMATE:
             if not all(map(math.isfinite, x_hat.tolist() + p_hat.tolist())):
                 x_hat, p_hat = self._recover_estimator(y)
+            x_hat, p_hat = self._still_water(x_hat, p_hat)
             x_hat = np.array(rules.clip_velocity(x_hat.tolist(), float(self.mhe.settings_array[_VBOUND]), FLOAT))
             tau = self._control(x_hat, p_hat)
             t2 = time.perf_counter()
@@ -748,6 +767,22 @@ class LBNMPC:
                         self.fault_log.append({"t": float(t), "thruster": int(idx),
                                                "name": self.platform.thruster_names[idx]})
         return self.mhe.feedback(y[:4], tau_measured=tau_measured)
+
+    def _still_water(self, x_hat: np.ndarray, p_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The estimate handed on: conditioned on still water with its probability
+        (:func:`~roboat.control.rules.still_water`), in Python."""
+        m = self.mhe
+        if not m.still_settings[0]:
+            return x_hat, p_hat
+        W, w_used, settings, lo, hi = m.still_water_inputs()
+        z, pi0 = rules.still_water(x_hat.tolist() + p_hat.tolist(), W, w_used, settings, lo, hi, FLOAT)
+        m.filter_state[1] = pi0
+        return np.array(z[:6]), np.array(z[6:])
+
+    @property
+    def still_water_probability(self) -> float:
+        """The probability of still water after the last sample (0 with the test off)."""
+        return self.mhe.still_water_probability
 
     def _control(self, x_hat: np.ndarray, p_hat: np.ndarray) -> np.ndarray:
         """The NMPC's feedback, in Python."""

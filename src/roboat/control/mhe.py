@@ -173,8 +173,9 @@ class NMHE(GatedEstimator):
             s.lbu = -10 * self.process_noise[self._w_idx]
             s.ubu = 10 * self.process_noise[self._w_idx]
         self._init_gate(self.Ts, (outlier_gate, heading_gate, yaw_rate_gate), resync_after)
-        self.filter_state = np.array([1.0])
-        """The running innovation level (:attr:`innovation`), updated by both executions."""
+        self.filter_state = np.array([1.0, 0.0])
+        """The running innovation level (:attr:`innovation`) and the probability of still
+        water (:attr:`still_water_probability`), updated by both executions."""
         qa, qr = self._walk_variances()
         ga, gr = self._adaptive_gains()
         self.walk_array = np.concatenate([qa, qr, ga, gr])
@@ -183,6 +184,15 @@ class NMHE(GatedEstimator):
         aw = self.adaptive_walk
         self.walk_settings = np.array([0.0 if aw is None else aw[0], 0.0 if aw is None else aw[1]])
         """``(threshold, samples)`` of the adaptive walk (samples 0: off)."""
+        self.newest_W = np.diag(self.w_arrival).ravel()
+        """The inverse Cholesky factor (row-major, lower triangular) of the predicted
+        covariance of the newest sample, carried forward one interval per sample by the
+        arrival function (:attr:`carry_function`); read by the still-water test
+        (:func:`~roboat.control.rules.still_water`) and written by both executions."""
+        self.still_settings = np.zeros(len(rules.STILL_WATER_SETTINGS))
+        """:data:`~roboat.control.rules.STILL_WATER_SETTINGS` (``on`` 0: off); see
+        :meth:`set_still_water`."""
+        self._carry: ca.Function | None = None
 
     # ------------------------------------------------------------------ model
     def _build(self, steps: int) -> LsqOcp:
@@ -243,7 +253,13 @@ class NMHE(GatedEstimator):
         s.p[-1, MHE_STAGE.w] = self.w_meas  # the newest sample is linearised as measured
         s.p0 = np.concatenate([z0, np.diag(self.w_arrival).ravel(), *self._walk_variances()])
         self.counters[[SAMPLES, REJECTED_RUN, MISSING_RUN]] = 0
-        self.filter_state[0] = 1.0
+        self.filter_state[:] = (1.0, 0.0)
+        # the newest sample's predicted covariance: the initial one through the window's
+        # intervals before the first measurement (no data in them)
+        self.newest_W[:] = np.diag(self.w_arrival).ravel()
+        if self._carry is not None:
+            for k in range(self.N):
+                self._carry_newest(k)
         s.prepare()
 
     def _walk_variances(self) -> tuple[np.ndarray, np.ndarray]:
@@ -311,6 +327,63 @@ class NMHE(GatedEstimator):
         return float(self.filter_state[0])
 
     @property
+    def still_water_probability(self) -> float:
+        """The probability of still water after the last sample (0 when the test is off)."""
+        return float(self.filter_state[1])
+
+    @property
+    def still_water_on(self) -> bool:
+        """Whether the still-water test runs (see :meth:`set_still_water`)."""
+        return bool(self.still_settings[0])
+
+    def set_still_water(self, odds: float | None) -> None:
+        """Weigh the hypothesis that the water is still (the learned current exactly zero)
+        against a current, with prior odds ``odds`` (None or 0: off). Only with a learned,
+        free current and the carried-forward arrival cost (the test needs the covariance);
+        see :func:`~roboat.control.rules.still_water`."""
+        nz = self.nz
+        if not odds or not self.pset.current or self.fixed_params or self.arrival != "propagated":
+            self.still_settings[:] = 0.0
+            self.filter_state[1] = 0.0
+            return
+        if not (math.isfinite(odds) and odds > 0):
+            raise ValueError(f"still_water must be prior odds > 0, or None (got {odds!r})")
+        var = 1.0 / self.w_arrival[nz - 2:] ** 2  # the current's prior variances
+        self.still_settings[:] = (1.0, math.log(odds) + 0.5 * float(np.sum(np.log(var))))
+        if self._carry is None:
+            self._carry = self.carry_function()
+
+    def carry_function(self) -> ca.Function:
+        """``rb_r_carry(x, w, p, p0, held) -> (W1, ok)``: the filtering update of the arrival
+        function (:func:`~roboat.ocp.rti_functions.arrival_function`, the same function that
+        carries the window's arrival cost) applied to the newest interval: the newest
+        sample's predicted covariance one interval on (``p0 = [x, W, q_abs, q_rel]``)."""
+        from ..ocp.rti_functions import arrival_function
+
+        ocp = self.solver.ocp
+        af = arrival_function(ocp)
+        x, u, p = ca.SX.sym("x", ocp.nx), ca.SX.sym("u", ocp.nu), ca.SX.sym("p", ocp.n_p)
+        p0, held = ca.SX.sym("p0", ocp.n_p0), ca.SX.sym("held", ocp.nx)
+        _, W1, ok = af(x, u, p, p0, held)
+        return ca.Function("rb_r_carry", [x, u, p, p0, held], [ca.densify(W1), ca.densify(ok)])
+
+    def _carry_newest(self, k: int) -> None:
+        """The newest sample's covariance carried over interval ``k`` (Python execution)."""
+        s, nz = self.solver, self.nz
+        held = (s.lbx0 == s.ubx0).astype(float)
+        p0 = np.concatenate([s.x[k], self.newest_W, s.p0[nz * (nz + 1):]])
+        W1, ok = self._carry(s.x[k], s.u[k] if s.ocp.nu else np.zeros(0), s.p[k], p0, held)
+        if float(ok) != 0.0:
+            self.newest_W[:] = np.asarray(W1).ravel()
+
+    def still_water_inputs(self) -> tuple[list[float], list[float], list[float], list[float], list[float]]:
+        """``(W, w_used, settings, lo, hi)`` of :func:`~roboat.control.rules.still_water`
+        for the newest sample."""
+        s = self.solver
+        return (self.newest_W.tolist(), s.p[-1, MHE_STAGE.w].tolist(), self.still_settings.tolist(),
+                s.lbx0.tolist(), s.ubx0.tolist())
+
+    @property
     def arrival_covariance(self) -> np.ndarray:
         """The covariance of the arrival prior at the window start, ``(W' W)^-1``."""
         nz = self.nz
@@ -325,12 +398,8 @@ class NMHE(GatedEstimator):
         s.iterate()
         nz = self.nz
         var = (1.0 / self.w_arrival[6:] ** 2) if variance is None else np.asarray(variance, float)
-        P = self.arrival_covariance
-        P[6:, :] = 0.0
-        P[:, 6:] = 0.0
-        P[6:, 6:] = np.diag(var)
-        S = np.linalg.cholesky(P)
-        s.p0[nz:nz + nz * nz] = np.tril(np.linalg.solve(S, np.eye(nz))).ravel()
+        s.p0[nz:nz + nz * nz] = _forget_parameters(s.p0[nz:nz + nz * nz], var)
+        self.newest_W[:] = _forget_parameters(self.newest_W, var)
         s.prepare()
 
     def feedback(self, y: np.ndarray, tau_measured: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -402,5 +471,20 @@ class NMHE(GatedEstimator):
                                         w[:nz], w[nz:2 * nz], w[2 * nz:3 * nz], w[3 * nz:], FLOAT)
             s.p0[nz * (nz + 1):] = qa + qr
         s.shift_estimator(clear_from=MHE_STAGE.n, arrival=propagated)
+        if self.still_settings[0]:  # the newest sample's covariance, one interval on
+            self._carry_newest(self.N - 1)
         s.p[-1] = rules.mhe_new_stage(s.x[-1].tolist(), self.w_meas.tolist())
         s.prepare()
+
+
+def _forget_parameters(W: np.ndarray, variance: np.ndarray) -> np.ndarray:
+    """The inverse Cholesky factor (row-major) of the covariance ``(W' W)^-1`` with the
+    parameters' block replaced by ``diag(variance)`` and their correlations dropped."""
+    nz = int(round(math.sqrt(W.size)))
+    Wm = W.reshape(nz, nz)
+    P = np.linalg.inv(Wm.T @ Wm)
+    P[6:, :] = 0.0
+    P[:, 6:] = 0.0
+    P[6:, 6:] = np.diag(variance)
+    S = np.linalg.cholesky(P)
+    return np.tril(np.linalg.solve(S, np.eye(nz))).ravel()

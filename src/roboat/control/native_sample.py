@@ -18,6 +18,8 @@ sent), and :class:`NativeSample` keeps every object whose memory it points to al
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import ctypes
 from pathlib import Path
 
@@ -28,6 +30,9 @@ from ..ocp.cstruct import CStruct
 from ..ocp.kernel import OCP_CONTEXT, NativeKernel, ocp_header
 from . import rules
 from .allocation import Allocator
+
+if TYPE_CHECKING:
+    import casadi as ca
 
 __all__ = ["NativeSample", "SAMPLE_STRUCT", "DONE", "PY_START", "PY_ESTIMATE", "PY_TAU",
            "PY_ALLOC", "SAMPLE_COUNTERS", "STAGES"]
@@ -48,6 +53,9 @@ SAMPLE_STRUCT = CStruct("rb_lb", [
     ("settings", "const double*"), ("w_meas", "const double*"), ("counters", "long long*"),
     ("filter_state", "double*"), ("walk", "const double*"), ("walk_settings", "const double*"),
     ("arrival", "long long"),
+    # owned by the estimator: the newest sample's predicted covariance (inverse factor) and
+    # the still-water test's settings
+    ("newest_W", "double*"), ("still", "const double*"),
     # owned by the controller: sqrt(Q) of a running stage, the parameters the NMPC is
     # linearised with, its counters, the force sent
     ("q_run", "const double*"), ("p_model", "double*"), ("lb_counters", "long long*"),
@@ -65,17 +73,22 @@ SAMPLE_STRUCT = CStruct("rb_lb", [
 ])
 """``rb_lb``: what the native sample reads and writes."""
 
-_libs: dict[int, tuple[ctypes.CDLL, int, int]] = {}
+_libs: dict[tuple[int, str], tuple[ctypes.CDLL, int, int]] = {}
 
 
-def _library(nz: int) -> tuple[ctypes.CDLL, int, int]:
+def _library(nz: int, carry: "ca.Function") -> tuple[ctypes.CDLL, int, int]:
     """The native sample for an estimator state of ``nz`` entries (built once, cached):
-    the rules generated from :mod:`roboat.control.rules` and the orchestrator."""
-    if nz in _libs:
-        return _libs[nz]
+    the rules generated from :mod:`roboat.control.rules`, the estimator's ``carry``
+    function (``rb_r_carry``: its arrival function on the newest interval) and the
+    orchestrator."""
     import casadi as ca
 
-    funcs = rules.symbolic_rules(nz)
+    ckey = (nz, carry.serialize())
+    if ckey in _libs:
+        return _libs[ckey]
+    if carry.name() != "rb_r_carry":
+        raise KernelUnavailable(f"the native sample needs the estimator's rb_r_carry (got {carry.name()!r})")
+    funcs = rules.symbolic_rules(nz) + [carry]
     n_w = max(int(f.sz_w()) for f in funcs) + 8
     n_iw = max(int(f.sz_iw()) for f in funcs) + 8
     orchestrator = (Path(__file__).with_name("csrc") / "lbnmpc_step.c").read_text()
@@ -104,8 +117,8 @@ def _library(nz: int) -> tuple[ctypes.CDLL, int, int]:
             fn.argtypes = [ctypes.c_void_p]
     except AttributeError as exc:
         raise KernelUnavailable(f"the native sample library lacks {exc}") from exc
-    _libs[nz] = (lib, n_w, n_iw)
-    return _libs[nz]
+    _libs[ckey] = (lib, n_w, n_iw)
+    return _libs[ckey]
 
 
 def _address(arr: np.ndarray, dtype: type, shape: tuple[int, ...], what: str,
@@ -135,13 +148,20 @@ class NativeSample:
         The estimator's measurement weights.
     gate_counters : ndarray of int64
         The estimator's counters (:data:`~roboat.control.rules.GATE_COUNTERS`).
-    filter_state : ndarray (1,)
-        The estimator's innovation level (read and written).
+    filter_state : ndarray (2,)
+        The estimator's innovation level and probability of still water (read and written).
     walk, walk_settings : ndarray (4 nz,), ndarray (2,)
         The random walk of the carried-forward arrival cost and ``(threshold, samples)`` of
         its adaptive part (:func:`~roboat.control.rules.arrival_walk`).
     arrival : bool
         Whether the arrival cost is carried forward (the filtering update at each shift).
+    newest_W : ndarray (nz * nz,)
+        The newest sample's predicted covariance as its inverse Cholesky factor (read and
+        written).
+    still_settings : ndarray
+        The still-water test's settings (:data:`~roboat.control.rules.STILL_WATER_SETTINGS`).
+    carry : casadi.Function
+        The estimator's ``rb_r_carry`` (:meth:`~roboat.control.mhe.NMHE.carry_function`).
     q_run : ndarray (6,)
         sqrt(Q) of a running NMPC stage.
     p_model : ndarray (npar,)
@@ -162,16 +182,17 @@ class NativeSample:
 
     def __init__(self, mhe: NativeKernel, mpc: NativeKernel, *, settings: np.ndarray,
                  w_meas: np.ndarray, gate_counters: np.ndarray, filter_state: np.ndarray,
-                 walk: np.ndarray, walk_settings: np.ndarray, arrival: bool, q_run: np.ndarray,
-                 p_model: np.ndarray, tau_sent: np.ndarray, counters: np.ndarray,
-                 allocator: Allocator):
+                 walk: np.ndarray, walk_settings: np.ndarray, arrival: bool,
+                 newest_W: np.ndarray, still_settings: np.ndarray, carry: "ca.Function",
+                 q_run: np.ndarray, p_model: np.ndarray, tau_sent: np.ndarray,
+                 counters: np.ndarray, allocator: Allocator):
         nz = mhe.nx
         if (nz < 6 or mpc.nx != 6 or mpc.nu != 3 or mhe.n_p != rules.MHE_STAGE.n
                 or mpc.n_p != rules.MPC_STAGE.n + nz - 6):
             raise KernelUnavailable("the native sample does not cover this model (it needs the "
                                     "estimator's augmented state, the controller's six states "
                                     "and the stage layouts of roboat.control.rules)")
-        self.lib, n_w, n_iw = _library(nz)
+        self.lib, n_w, n_iw = _library(nz, carry)
         s = SAMPLE_STRUCT.ctype()
         s.mhe, s.mpc = mhe.ctx_ptr, mpc.ctx_ptr
         for ocp, k in (("mhe", mhe), ("mpc", mpc)):
@@ -183,7 +204,9 @@ class NativeSample:
         s.counters = _address(gate_counters, np.int64, (len(rules.GATE_COUNTERS),), "gate_counters", True)
         s.q_run = _address(q_run, np.float64, (6,), "q_run")
         s.p_model = _address(p_model, np.float64, (nz - 6,), "p_model", True)
-        s.filter_state = _address(filter_state, np.float64, (1,), "filter_state", True)
+        s.filter_state = _address(filter_state, np.float64, (2,), "filter_state", True)
+        s.newest_W = _address(newest_W, np.float64, (nz * nz,), "newest_W", True)
+        s.still = _address(still_settings, np.float64, (len(rules.STILL_WATER_SETTINGS),), "still_settings")
         s.walk = _address(walk, np.float64, (4 * nz,), "walk")
         s.walk_settings = _address(walk_settings, np.float64, (2,), "walk_settings")
         s.arrival = int(bool(arrival))
@@ -197,7 +220,7 @@ class NativeSample:
         self.ptr = ctypes.addressof(s)
         # everything the structure points to stays alive as long as this object
         self._keep = (mhe, mpc, settings, w_meas, gate_counters, filter_state, walk, walk_settings,
-                      q_run, p_model, tau_sent, counters)
+                      newest_W, still_settings, q_run, p_model, tau_sent, counters)
         self.y = np.ctypeslib.as_array(s.y)
         self.tau = np.ctypeslib.as_array(s.tau)
         self.xref_last = np.ctypeslib.as_array(s.xref_last)

@@ -33,7 +33,7 @@ __all__ = ["FLOAT", "ARRAY", "SYM", "GateSettings", "GATE_COUNTERS", "MHE_STAGE"
            "measurement", "applied_as_sent", "gate", "mhe_measured_stage", "mhe_sent_stage",
            "mhe_new_stage", "clip", "clip_velocity", "allocate_pinv", "reproduces",
            "mpc_new_terminal", "solver_failed", "symbolic_rules", "c_constants", "innovation_level",
-           "arrival_walk", "heading_turns", "mpc_stage", "saturated_run", "SATURATED_RESTART", "VELOCITY_BOUND", "MEASUREMENT_RANGE",
+           "arrival_walk", "heading_turns", "mpc_stage", "still_water", "STILL_WATER_SETTINGS", "saturated_run", "SATURATED_RESTART", "VELOCITY_BOUND", "MEASUREMENT_RANGE",
            "APPLIED_TOLERANCE"]
 
 _TWO_PI = 2.0 * math.pi
@@ -65,6 +65,18 @@ class _FloatOps:
         return a // 1.0 if math.isfinite(a) else math.nan
 
     @staticmethod
+    def sqrt(a: float) -> float:
+        return math.sqrt(a) if a >= 0.0 else math.nan
+
+    @staticmethod
+    def log(a: float) -> float:
+        return math.log(a) if a > 0.0 else (-math.inf if a == 0.0 else math.nan)
+
+    @staticmethod
+    def exp(a: float) -> float:
+        return math.exp(a) if a < 709.0 else math.inf
+
+    @staticmethod
     def and_(*args: Any) -> bool:
         return all(args)
 
@@ -84,6 +96,21 @@ class _ArrayOps(_FloatOps):
     fabs = staticmethod(np.abs)
     hypot = staticmethod(np.hypot)
     floor = staticmethod(np.floor)
+
+    @staticmethod
+    def sqrt(a: Any) -> Any:
+        with np.errstate(invalid="ignore"):
+            return np.sqrt(a)
+
+    @staticmethod
+    def log(a: Any) -> Any:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.log(a)
+
+    @staticmethod
+    def exp(a: Any) -> Any:
+        with np.errstate(over="ignore"):
+            return np.exp(a)
 
     @staticmethod
     def fmod(a: Any, b: Any) -> Any:
@@ -108,7 +135,7 @@ class _SymOps:
         import casadi as ca
 
         table = {"if_else": ca.if_else, "fabs": ca.fabs, "hypot": ca.hypot, "fmod": ca.fmod,
-                 "floor": ca.floor, "not_": ca.logic_not,
+                 "floor": ca.floor, "not_": ca.logic_not, "sqrt": ca.sqrt, "log": ca.log, "exp": ca.exp,
                  "and_": lambda *a: _fold(ca.logic_and, a), "or_": lambda *a: _fold(ca.logic_or, a)}
         if name not in table:
             raise AttributeError(name)
@@ -399,12 +426,91 @@ current estimate, an early gain estimate 20x too small spun the platform (4.1 m 
 error; with the restart 0.023 m)."""
 
 
+STILL_WATER_SETTINGS = ("on", "log_odds")
+"""The still-water test's settings, in the order of its settings array: ``on`` (0: off,
+e.g. the current is held or not estimated) and ``log_odds``, the log of the prior odds of
+still water against a current plus ``0.5 log det`` of the current's prior covariance (the
+constant of the Savage-Dickey ratio, :func:`still_water`)."""
+
+
+def still_water(z: Sequence[Any], W: Sequence[Any], w_used: Sequence[Any], settings: Sequence[Any],
+                lo: Sequence[Any], hi: Sequence[Any], ops: Any = FLOAT) -> tuple[list[Any], Any]:
+    """The estimate handed on under the two hypotheses about the water: still (the current is
+    exactly zero) or a current (the estimator's own estimate).
+
+    The estimator learns the current ``c`` (the last two entries of ``z = [x, p]``) with a
+    Gaussian prior. Conditioning its estimate of the newest sample on ``c = 0`` gives the
+    still-water estimate (exact for a linear-Gaussian model with a constant current):
+    ``z0 = z - P[:, c] P_cc^-1 c``, with ``P`` the newest sample's covariance: the predicted
+    one ``(W' W)^-1`` (``W`` row-major, ``nz x nz``) with the newest measurement's information
+    added (``w_used``: the weights of E, N, psi, r that were used, 0 for a channel that was
+    not). The probability of still water is the Savage-Dickey ratio of the two hypotheses,
+    ``log B = -c' P_cc^-1 c / 2 - log det P_cc / 2 + log_odds`` (``settings``,
+    :data:`STILL_WATER_SETTINGS`), ``pi0 = 1 / (1 + exp(-log B))``. Returns the mixture
+    ``z - pi0 P[:, c] P_cc^-1 c`` within the estimator's bounds ``[lo, hi]`` (far from the
+    linearisation, early in a run, the correction can leave them: a gain below its bound
+    reached the NMPC and spun a platform) and ``pi0`` (0, and ``z`` unchanged, when off or
+    when the covariance is not positive definite)."""
+    nz = len(z)
+    lam = [[0.0] * nz for _ in range(nz)]
+    for i in range(nz):
+        for j in range(i + 1):
+            acc = 0.0
+            for k in range(i, nz):  # W lower triangular: rows k >= i, j
+                acc = acc + W[k * nz + i] * W[k * nz + j]
+            lam[i][j] = acc
+    for c, i in enumerate((0, 1, 2, 5)):  # the measured components: h(x) = [E, N, psi, r]
+        lam[i][i] = lam[i][i] + w_used[c] * w_used[c]
+    L = [[0.0] * nz for _ in range(nz)]
+    good: Any = 1
+    for j in range(nz):
+        d = lam[j][j]
+        for k in range(j):
+            d = d - L[j][k] * L[j][k]
+        good = ops.and_(good, d > 1e-300)
+        L[j][j] = ops.sqrt(ops.if_else(d > 1e-300, d, 1.0))
+        for i in range(j + 1, nz):
+            v = lam[i][j]
+            for k in range(j):
+                v = v - L[i][k] * L[j][k]
+            L[i][j] = v / L[j][j]
+    cols = []
+    for e in (nz - 2, nz - 1):  # P[:, c] = Lam^-1 e_c: forward and back substitution
+        y: list[Any] = [0.0] * nz
+        for i in range(e, nz):  # y_i = 0 for i < e
+            v = 1.0 if i == e else 0.0
+            for k in range(e, i):
+                v = v - L[i][k] * y[k]
+            y[i] = v / L[i][i]
+        x: list[Any] = [0.0] * nz
+        for i in reversed(range(nz)):
+            v = y[i]
+            for k in range(i + 1, nz):
+                v = v - L[k][i] * x[k]
+            x[i] = v / L[i][i]
+        cols.append(x)
+    a, b, d = cols[0][nz - 2], cols[1][nz - 2], cols[1][nz - 1]  # P_cc = [[a, b], [b, d]]
+    det = a * d - b * b
+    good = ops.and_(good, det > 1e-300)
+    det = ops.if_else(det > 1e-300, det, 1.0)
+    c0, c1 = z[nz - 2], z[nz - 1]
+    k0, k1 = (d * c0 - b * c1) / det, (a * c1 - b * c0) / det  # P_cc^-1 c
+    log_b = -0.5 * (c0 * k0 + c1 * k1) - 0.5 * ops.log(det) + settings[1]
+    log_b = ops.if_else(log_b > 50.0, 50.0, ops.if_else(log_b < -50.0, -50.0, log_b))
+    on = ops.and_(settings[0] != 0.0, good, ops.fabs(log_b) <= 50.0)
+    pi0 = ops.if_else(on, 1.0 / (1.0 + ops.exp(-log_b)), 0.0)
+    out = [z[i] - pi0 * (cols[0][i] * k0 + cols[1][i] * k1) for i in range(nz)]
+    return clip(out, lo, hi, ops), pi0
+
+
 # --------------------------------------------------------------------------- native form
 def c_constants() -> str:
     """C definitions of the indices shared with the native sample (counters, settings),
     generated from their one declaration here."""
     lines = [f"#define RB_GATE_{n.upper()} {i}" for i, n in enumerate(GATE_COUNTERS)]
     lines += [f"#define RB_SET_{n.upper()} {i}" for i, n in enumerate(GateSettings._fields)]
+    lines += [f"#define RB_STILL_{n.upper()} {i}" for i, n in enumerate(STILL_WATER_SETTINGS)]
+    lines += [f"#define RB_MHE_W {MHE_STAGE.w.start}"]
     return "\n".join(lines) + "\n"
 
 
@@ -471,6 +577,10 @@ def symbolic_rules(nz: int) -> list[Any]:
     qa, qr = arrival_walk(thr[0], thr[1], el(walk[:nz]), el(walk[nz:2 * nz]), el(walk[2 * nz:3 * nz]),
                           el(walk[3 * nz:]), SYM)
     f.append(ca.Function("rb_r_walk", [walk, thr], [vec(qa), vec(qr)]))
+    Wn, wu, sw = sym("W", nz * nz), sym("w_used", 4), sym("still", len(STILL_WATER_SETTINGS))
+    zlo, zhi = sym("lo", nz), sym("hi", nz)
+    zo, pi0 = still_water(el(z), el(Wn), el(wu), el(sw), el(zlo), el(zhi), SYM)
+    f.append(ca.Function("rb_r_still_water", [z, Wn, wu, sw, zlo, zhi], [vec(zo), vec([pi0])]))
     run = sym("run", 1)
     f.append(ca.Function("rb_r_saturated", [tau, hi, run], [vec([saturated_run(el(tau), el(hi), run[0], SYM)])]))
     return f

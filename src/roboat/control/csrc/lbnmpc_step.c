@@ -77,12 +77,25 @@ int rb_lb_feedback(rb_lb* s) {
   s->times[0] = t1 - t0;
   for (i = 0; i < nz; ++i)
     if (!isfinite(s->z_hat[i])) return RB_PY_ESTIMATE;
-  /* an implausible velocity estimate never reaches the NMPC */
+  /* still water or a current: the estimate handed on (z_hat is written only when both
+   * rules below succeed, so that Python can redo them from the estimator's own) */
   {
-    const double* arg[2] = {s->z_hat, s->settings};
-    double* res[1] = {zc};
-    if (RB_RULE(rb_r_clip_velocity, s, arg, res)) return RB_PY_ESTIMATE;
+    double zs[RB_NZ], pi0 = 0.0;
+    if (s->still[RB_STILL_ON] != 0.0) {
+      const double* a1[6] = {s->z_hat, s->newest_W, pN + RB_MHE_W, s->still, e->lbx0, e->ubx0};
+      double* r1[2] = {zs, &pi0};
+      if (RB_RULE(rb_r_still_water, s, a1, r1)) return RB_PY_ESTIMATE;
+    } else {
+      memcpy(zs, s->z_hat, sizeof(double) * nz);
+    }
+    /* an implausible velocity estimate never reaches the NMPC */
+    {
+      const double* arg[2] = {zs, s->settings};
+      double* res[1] = {zc};
+      if (RB_RULE(rb_r_clip_velocity, s, arg, res)) return RB_PY_ESTIMATE;
+    }
     memcpy(s->z_hat, zc, sizeof(double) * nz);
+    if (s->still[RB_STILL_ON] != 0.0) s->filter_state[1] = pi0;
   }
   /* 3. NMPC from the state estimate; the parameters are recorded for its next preparation */
   memcpy(c->x0, s->z_hat, sizeof(double) * c->nx);
@@ -172,6 +185,18 @@ int rb_lb_prepare(rb_lb* s) {
   }
   rc = s->mhe_shift(e, (int)npe, (int)s->arrival);
   if (rc) return 10 + rc;
+  if (s->still[RB_STILL_ON] != 0.0) { /* the newest sample's covariance, one interval on */
+    double p0f[RB_NZ * (RB_NZ + 3)], held[RB_NZ], W1[RB_NZ * RB_NZ], ok = 0.0;
+    const long long nu = e->nu;
+    const double* arg[5] = {e->X + (Ne - 1) * nz, e->U + (Ne - 1) * nu, e->P + (Ne - 1) * npe, p0f, held};
+    double* res[2] = {W1, &ok};
+    memcpy(p0f, e->X + (Ne - 1) * nz, sizeof(double) * nz);
+    memcpy(p0f + nz, s->newest_W, sizeof(double) * nz * nz);
+    memcpy(p0f + nz * (nz + 1), e->P0 + nz * (nz + 1), sizeof(double) * 2 * nz);
+    for (i = 0; i < nz; ++i) held[i] = e->lbx0[i] == e->ubx0[i];
+    if (RB_RULE(rb_r_carry, s, arg, res)) return 19;
+    if (ok != 0.0) memcpy(s->newest_W, W1, sizeof(double) * nz * nz);
+  }
   {
     const double* arg[2] = {e->X + Ne * nz, s->w_meas};
     double* res[1] = {out};
