@@ -66,7 +66,8 @@ def test_native_sample_equals_python(name):
     assert ca.detected_failures == cb.detected_failures
     assert ca.mhe.n_samples == cb.mhe.n_samples
     assert ca.mhe.innovation == pytest.approx(cb.mhe.innovation, abs=1e-11)
-    np.testing.assert_allclose(ca.mhe.solver.p0, cb.mhe.solver.p0, rtol=0, atol=1e-9)
+    # (the arrival factor W grows with the information: relative agreement)
+    np.testing.assert_allclose(ca.mhe.solver.p0, cb.mhe.solver.p0, rtol=1e-10, atol=1e-9)
     assert ca.still_water_probability == pytest.approx(cb.still_water_probability, abs=1e-11)
     np.testing.assert_allclose(ca.mhe.newest_W, cb.mhe.newest_W, rtol=1e-9, atol=1e-9)
 

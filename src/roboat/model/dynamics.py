@@ -46,8 +46,15 @@ __all__ = [
 DEFAULT_WALK_REL = 1e-4
 """Per-sample random walk of a model parameter relative to its value (propagated arrival
 cost): the platform does not change between reconfigurations, which reset the variance."""
-CURRENT_WALK = 1e-4
-"""Per-sample random walk of the water current (m/s): steady or slowly varying."""
+CURRENT_WALK = 0.0
+"""Per-sample random walk of the water current (m/s) between changes: none (a steady current
+is learned ever more precisely, which the still-water test needs); a change is followed by
+the estimator's innovation-driven walk. Measured (issue 13, with the still-water test, 10
+seeds of the paper shapes and 20 unseen cases): 0 vs 1e-4 vs 3e-4 vs 1e-3: paper ratio to
+the oracle 1.19-1.25 / 1.21-1.27 / 1.26-1.32 / 1.43-1.50; unseen mean ratio 1.42 / 1.43 /
+1.49 / 1.68; current change of 0.036 m/s at 30 s on L3: recovery 7.2 vs 7.6 s. A current
+that drifts continuously (0 -> 0.1 m/s over a lap) is followed with a lag at every setting
+below 1e-3 (L3: 0.041 m at 0 and 1e-4, 0.022 m at 1e-3)."""
 
 
 @dataclass(frozen=True)
