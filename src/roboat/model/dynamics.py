@@ -43,9 +43,15 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------- parameters
-DEFAULT_WALK_REL = 1e-4
+DEFAULT_WALK_REL = 3e-5
 """Per-sample random walk of a model parameter relative to its value (propagated arrival
-cost): the platform does not change between reconfigurations, which reset the variance."""
+cost): the platform does not change between reconfigurations, which reset the variance, and
+a change the model cannot explain raises the walk (the estimator's innovation-driven walk).
+Measured (issue 13, 6 seeds, three laps of the paper racetrack): 1e-4 / 3e-5 / 0 give laps
+2-3 at 1.04-1.05 / 1.03 / 1.03 x the oracle (the walk keeps the gains' variance from
+shrinking: a 0.2 % surge-gain uncertainty is a 0.4 mm/s velocity uncertainty), the first
+lap within 1 %; L3 events at 30 s (current change, unlatch, latch, unknown thruster
+failure) unchanged."""
 CURRENT_WALK = 0.0
 """Per-sample random walk of the water current (m/s) between changes: none (a steady current
 is learned ever more precisely, which the still-water test needs); a change is followed by
