@@ -217,6 +217,20 @@ def test_messages_say_what_is_allowed() -> None:
     assert "must be a table" in _error({"path": 3})
 
 
+def test_alpha0_may_give_the_current_it_starts_from() -> None:
+    """With estimate_current, alpha0 may end with the current's initial [E, N] (any sign,
+    within the estimator's bounds); without it, that many values are an error."""
+    from roboat import load_scenario
+
+    sc = load_scenario({"controller": {"alpha0": [0.5, 0.4, 1.2, -0.1, 0.05], "freeze_alpha": True}})
+    ctrl = sc.build_controller(sc.build_platform(), sc.build_reference())
+    assert np.allclose(ctrl.mhe.p_init, [0.5, 0.4, 1.2, -0.1, 0.05])
+    assert "current_E in [-1, 1]" in _error({"controller": {"alpha0": [0.5, 0.4, 1.2, -3, 0]}})
+    msg = _error({"controller": {"alpha0": [0.5, 0.4, 1.2, -0.1, 0], "estimate_current": False}})
+    assert "list of 3 " in msg and "current" not in msg.split("(got")[0].split("learn")[0]
+    assert "g_trans in [0.01, 4]" in _error({"controller": {"alpha0": [-1, 1, 1]}})
+
+
 def test_shape_and_cells_both_given() -> None:
     msg = _error({"platform": {"shape": "L3", "cells": [[0, 0]]}})
     assert "platform.shape" in msg and "platform.cells" in msg and "both" in msg

@@ -49,7 +49,8 @@ is unknown (the message lists the keys of the kind).
     kind = "lbnmpc"          # lbnmpc | baseline
     dt = 0.2                 # control period (s), > 0 and >= plant.dt
     horizon = 15             # integer >= 1 (baseline: unused)
-    alpha0 = 1.0             # initial learned parameter(s): number or list (baseline: unused)
+    alpha0 = 1.0             # initial learned parameter(s): number or list, with estimate_current
+    #                          optionally followed by the current's initial [E, N] (baseline: unused)
     learn = "gains"          # lbnmpc: gains | mass_damping | alpha | alpha_trans_yaw
     weights = "default"      # lbnmpc: default | tuned | paper
     input_reference = "hold" # lbnmpc: hold | zero
@@ -225,7 +226,8 @@ def _learn(v: Any) -> str:
 
 
 def _alpha0(v: Any) -> float | _Vec:
-    return (_vec(None, "", 0) if isinstance(v, list) else _num(gt=0))(v)
+    # a list's entries are checked against the parameter set's bounds (a current may be < 0)
+    return (_vec(None, "") if isinstance(v, list) else _num(gt=0))(v)
 
 
 _any = _check(lambda v: True, "")
@@ -391,7 +393,9 @@ class Scenario:
             from ..model.dynamics import PARAMETER_SETS
             from ..control.lbnmpc import DEFAULT_LEARN, LBNMPC
             n = PARAMETER_SETS[c.learn or DEFAULT_LEARN].n
-            alpha0 = np.broadcast_to(np.atleast_1d(np.asarray(c.alpha0, dtype=float)), (n,))
+            alpha0 = np.atleast_1d(np.asarray(c.alpha0, dtype=float))
+            if alpha0.size == 1:  # one value for every model parameter (a current starts at 0)
+                alpha0 = np.broadcast_to(alpha0, (n,))
             kw = {k: getattr(c, k) for k in _CTRL_KEYS["lbnmpc"] if getattr(c, k) is not None}
             return LBNMPC(platform, reference, dt=c.dt, horizon=c.horizon, alpha0=alpha0.copy(),
                           **kw)
@@ -466,11 +470,16 @@ def _read_controller(src: str, data: Any) -> ControllerConfig:
     from ..control.lbnmpc import DEFAULT_LEARN
 
     pset = PARAMETER_SETS[v["learn"] or DEFAULT_LEARN]
+    full = pset.with_current() if v["estimate_current"] is not False else pset
     a = np.atleast_1d(np.asarray(v["alpha0"], dtype=float))
-    if a.size not in (1, pset.n) or np.any(a < pset.lower) or np.any(a > pset.upper):
+    n_ok = (1, pset.n, full.n)  # one value for all, the model's, or (learning the current) with its E, N
+    lo, hi = np.asarray(full.lower[:a.size]), np.asarray(full.upper[:a.size])
+    if a.size not in n_ok or (a.size == 1 and not pset.lower[0] <= a[0] <= pset.upper[0]) \
+            or (a.size > 1 and (np.any(a < lo) or np.any(a > hi))):
         lims = ", ".join(f"{n} in [{lo:g}, {hi:g}]" for n, lo, hi in
-                         zip(pset.names, pset.lower, pset.upper))
-        raise ScenarioError(f"{src}: controller.alpha0 must be a number or a list of {pset.n} "
+                         zip(full.names, full.lower, full.upper))
+        sizes = f"{pset.n}" + (f" or {full.n} (with the current's initial E, N)" if full.n != pset.n else "")
+        raise ScenarioError(f"{src}: controller.alpha0 must be a number or a list of {sizes} "
                             f"for learn = \"{pset.name}\" ({lims}) (got {_show(data['alpha0'])})")
     area = v["area"]
     if area is not None and not (area[0] < area[1] and area[2] < area[3]):
