@@ -295,7 +295,7 @@ def test_scenario_events_parse_and_round_trip(tmp_path: Path) -> None:
     assert sc.events[0] == ThrusterFailure(5.0, 1, "f3", known=False)
     assert sc.events[2] == Outlier(7.0, 0.5, 0.0) and sc.events[4] == Latch(20.0, (2, 1))
     d = sc.to_dict()
-    assert d["events"][4] == {"t": 20.0, "cell": [2, 1], "kind": "latch"}
+    assert d["events"][4] == {"t": 20.0, "cell": [2, 1], "known": True, "kind": "latch"}
     again = load_scenario(d)
     assert again == sc and again.to_dict() == d
     assert "events" not in load_scenario({}).to_dict() and load_scenario({}).events == ()
@@ -317,7 +317,8 @@ BAD = [  # (events, what the one error line must contain)
     ([{"t": -1, "kind": "nan_measurement"}], "t must be a finite number in [0, 90]"),
     ([{"t": True, "kind": "nan_measurement"}], "(got true)"),
     ([{"t": 5, "kind": "latch", "hull": 1, "cell": [1, 1]}],
-     'events[0] (latch at t=5.0): unknown key hull; allowed keys for kind "latch": t, kind, cell'),
+     'events[0] (latch at t=5.0): unknown key hull; allowed keys for kind "latch": t, kind, cell, '
+     'known, fails_after, hull_id'),
     ([{"t": 5, "kind": "nan_measurement", "duration": 1}], "unknown key duration"),
     ([{"t": 5, "kind": "thruster_failure", "hull": 0}],
      "events[0] (thruster_failure at t=5.0): missing key thruster"),
@@ -326,10 +327,12 @@ BAD = [  # (events, what the one error line must contain)
     ([{"t": 5, "kind": "thruster_failure", "hull": 0, "thruster": "f1", "known": "yes"}],
      "known must be true or false"),
     ([{"t": 5, "kind": "thruster_failure", "hull": 3, "thruster": "f1"}],
-     "events[0] (thruster_failure at t=5.0): hull 3 is out of range: the platform has 3 hulls"),
+     "events[0] (thruster_failure at t=5.0): no hull with id 3 on the platform at that time "
+     "(hull ids [0, 1, 2]"),
     ([{"t": 10, "kind": "unlatch", "hull": 2}, {"t": 20, "kind": "thruster_failure", "hull": 2,
                                                 "thruster": "f1"}],
-     "events[1] (thruster_failure at t=20.0): hull 2 is out of range: the platform has 2 hulls"),
+     "events[1] (thruster_failure at t=20.0): no hull with id 2 on the platform at that time "
+     "(hull ids [0, 1]"),
     ([{"t": 5, "kind": "thruster_failure", "hull": -1, "thruster": "f1"}],
      "hull must be an integer >= 0"),
     ([{"t": 5, "kind": "latch", "cell": [1, 0]}],
@@ -346,8 +349,18 @@ BAD = [  # (events, what the one error line must contain)
      "events[0] (unlatch at t=5.0): unlatching hull 0 (cell [0, 0]) of the platform "
      "[[0, 0], [1, 0], [0, 1]] would disconnect it"),
     ([{"t": 5, "kind": "unlatch", "hull": 1}, {"t": 6, "kind": "unlatch", "hull": 0},
-      {"t": 7, "kind": "unlatch", "hull": 0}], "events[2] (unlatch at t=7.0): hull 0 (cell [0, 1]) "
+      {"t": 7, "kind": "unlatch", "hull": 2}], "events[2] (unlatch at t=7.0): hull 2 (cell [0, 1]) "
      "is the last hull"),
+    ([{"t": 5, "kind": "unlatch", "hull": 1}, {"t": 6, "kind": "unlatch", "hull": 1}],
+     "events[1] (unlatch at t=6.0): no hull with id 1 on the platform at that time (hull ids [0, 2]"),
+    ([{"t": 5, "kind": "latch", "cell": [1, 1], "hull_id": 2}],
+     "events[0] (latch at t=5.0): hull_id 2 is already on the platform"),
+    ([{"t": 5, "kind": "latch", "cell": [1, 1], "fails_after": 0}],
+     "fails_after must be a finite number > 0 (s after the latch)"),
+    ([{"t": 5, "kind": "latch", "cell": [1, 1], "fails_after": 2},
+      {"t": 6, "kind": "unlatch", "hull": 3}],
+     "events[0] (latch at t=5.0): its latch fails at t=7.0: no hull with id 3"),
+    ([{"t": 5, "kind": "unlatch", "hull": 1, "known": 0}], "known must be true or false (got 0)"),
     ([{"t": 5, "kind": "sensor_dropout", "duration": 0}], "duration must be a finite number > 0"),
     ([{"t": 5, "kind": "sensor_dropout", "duration": "2"}], '(got "2")'),
     ([{"t": 5, "kind": "outlier", "size": -1}], "size must be a finite number > 0 (m)"),

@@ -1,5 +1,5 @@
 """Command-line interface: ``roboat run``, ``shapes``, ``paper``, ``campaign``, ``animate``,
-``bench``.
+``bench``, ``discover``.
 
 Bad input (a missing or invalid scenario, a bad option, an unusable output folder, a
 missing optional extra) prints ``roboat: error: ...`` and exits with status 2, before any
@@ -159,6 +159,21 @@ def build_parser() -> argparse.ArgumentParser:
     anim.add_argument("--fps", type=_positive_float, default=10.0, help="frames per second (10)")
     anim.add_argument("--speedup", type=_positive_float, default=5.0,
                       help="simulated seconds per second of animation (5); at most 300 frames")
+
+    disc = sub.add_parser(
+        "discover", help="identify the platform's layout from its motion (configuration discovery)",
+        description="A short, safe excitation manoeuvre on the simulator: the scenario's platform "
+                    "holds its start pose (or, with --track, follows the path) while the layout is "
+                    "identified from the yaw response to its thrusters (roboat.control.discovery); "
+                    "prints the cells per hull id, the confidence, the time it took and the "
+                    "candidates it could not tell apart. The position fix is on [sensors] antenna "
+                    "(default: the smallest hull id). Exit status 1 if nothing was found in time.")
+    disc.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file (its platform is the truth)")
+    disc.add_argument("--json", action="store_true", help="print the result as JSON")
+    disc.add_argument("--track", action="store_true", help="identify while tracking the path")
+    disc.add_argument("--timeout", type=_positive_float, default=30.0, metavar="T",
+                      help="give up after T simulated seconds (default: 30)")
+    disc.add_argument("--seed", type=_int_at_least(0), metavar="S", help="override the scenario's seed")
 
     bench = sub.add_parser(
         "bench", help="time the LB-NMPC loop against IPOPT and across platform sizes",
@@ -434,6 +449,44 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_discover(args: argparse.Namespace) -> int:
+    import json
+    from dataclasses import replace
+
+    from .study import scenario as sc_mod
+    from .study.discovery import discover
+
+    sc = sc_mod.load_scenario(Path(args.scenario))
+    if args.seed is not None:
+        sc = replace(sc, seed=args.seed)
+    res = discover(sc, timeout=args.timeout, track=args.track)
+    if args.json:
+        sys.stdout.write(json.dumps(res, indent=2) + "\n")
+        return EXIT_OK if res["found"] else EXIT_FAILED
+    out = sys.stdout
+    n = len(res["truth"])
+    how = "tracking the path" if args.track else "holding the start pose"
+    out.write(f"{sc.name}: {n} hull{'s' * (n != 1)}, position fix on hull {res['antenna']}, "
+              f"{how}, at most {args.timeout:g} s\n")
+    if res["found"]:
+        out.write(f"layout found after {res['time_s']:.1f} s, confidence {res['confidence']:.6f}:\n")
+        for h, c in res["cells"].items():
+            out.write(f"  hull {h}: cell {c}\n")
+        for row in ascii_platform(list(res["cells"].values())):
+            out.write(f"    {row}\n")
+    else:
+        out.write(f"no layout found within {args.timeout:g} s (best so far: confidence "
+                  f"{res['confidence']:.4f})\n")
+    alts = res["alternatives"]
+    out.write("candidates it could not tell apart: " + ("none\n" if not alts else "\n"))
+    for a in alts:
+        out.write(f"  {a['cells']} (posterior {a['posterior']:.2g})\n")
+    out.write(f"simulated truth {res['truth']}: {res['verdict']}; the manoeuvre moved the centre "
+              f"of mass at most {res['max_drift_m']:.2f} m and turned the platform at most "
+              f"{res['max_heading_change_rad']:.2f} rad\n")
+    return EXIT_OK if res["found"] else EXIT_FAILED
+
+
 def _cmd_campaign(args: argparse.Namespace) -> int:
     from .study.campaign import load_sweep, run_campaign
     from .study.store import Interrupted, RunStore
@@ -525,6 +578,7 @@ def _cmd_runtime(args: argparse.Namespace) -> int:  # roboat node | sim-node | s
 
 _COMMANDS = {"run": _cmd_run, "shapes": _cmd_shapes, "paper": _cmd_paper, "bench": _cmd_bench,
              "animate": _cmd_animate, "campaign": _cmd_campaign, "cache": _cmd_cache,
+             "discover": _cmd_discover,
              "node": _cmd_runtime, "sim-node": _cmd_runtime, "sitl": _cmd_runtime}
 
 

@@ -119,6 +119,13 @@ class Platform:
         ``0 .. n-1``. Ids are kept when a hull latches or unlatches, so thruster
         ``h<id>_f<k>`` (:attr:`thruster_names`) is always the same physical thruster while
         its column in ``B`` may move.
+    origin : (float, float), optional
+        Position (m) of cell (0, 0)'s centre in the frame the platform is described in
+        (default (0, 0): the latch grid itself). Only the centre of mass's position in that
+        frame depends on it (``B``, the offsets and the truth model do not): two
+        descriptions of one rigid body in one frame, e.g. a layout found up to translation
+        and placed where a known hull is, differ in :attr:`cm` by the body-frame
+        displacement of the centre of mass.
 
     Raises
     ------
@@ -129,7 +136,8 @@ class Platform:
     """
 
     def __init__(self, cells: Iterable[object], hull: Hull = ROBOAT_HULL, name: str | None = None,
-                 hull_ids: Iterable[object] | None = None):
+                 hull_ids: Iterable[object] | None = None,
+                 origin: "Sequence[float] | np.ndarray" = (0.0, 0.0)):
         if isinstance(cells, (str, bytes)):
             raise PlatformError(f"cells must be a list of (i, j) pairs (got the string {cells!r})")
         if not isinstance(hull, Hull):
@@ -152,8 +160,15 @@ class Platform:
             raise PlatformError(
                 f"hulls must be edge-connected, but the cells form {len(groups)} separate groups: {desc}"
             )
+        try:
+            org = tuple(float(v) for v in origin)  # type: ignore[union-attr]
+        except (TypeError, ValueError):
+            org = ()
+        if len(org) != 2 or not all(np.isfinite(org)):
+            raise PlatformError(f"origin must be two finite numbers (x, y) in metres (got {origin!r})")
         self._cells = tuple(parsed)
         self._ids = ids
+        self._origin = (org[0] + 0.0, org[1] + 0.0)
         self.hull = hull
         self.name = name if name is not None else f"cells{list(self._cells)}"
 
@@ -205,7 +220,8 @@ class Platform:
         new_id = max(self._ids) + 1 if hull_id is None else hull_id
         if new_id in self._ids:
             raise PlatformError(f"cannot latch hull id {new_id}: the platform already has it")
-        return Platform(self._cells + (c,), hull=self.hull, hull_ids=self._ids + (new_id,))
+        return Platform(self._cells + (c,), hull=self.hull, hull_ids=self._ids + (new_id,),
+                        origin=self._origin)
 
     def without_hull(self, index: int) -> "Platform":
         """The platform after hull ``index`` (position in ``cells``) unlatches; the other
@@ -216,11 +232,21 @@ class Platform:
             raise PlatformError("cannot unlatch the only hull of a platform")
         cells = self._cells[:index] + self._cells[index + 1:]
         ids = self._ids[:index] + self._ids[index + 1:]
-        return Platform(cells, hull=self.hull, hull_ids=ids)
+        return Platform(cells, hull=self.hull, hull_ids=ids, origin=self._origin)
 
     def without_hull_id(self, hull_id: int) -> "Platform":
         """The platform after the hull with id ``hull_id`` unlatches."""
         return self.without_hull(self.index_of(hull_id))
+
+    def placed(self, origin: "Sequence[float] | np.ndarray") -> "Platform":
+        """The same platform described with cell (0, 0)'s centre at ``origin`` (m)."""
+        return Platform(self._cells, hull=self.hull, name=self.name, hull_ids=self._ids,
+                        origin=origin)
+
+    @property
+    def origin(self) -> tuple[float, float]:
+        """Position (m) of cell (0, 0)'s centre in the frame of description."""
+        return self._origin
 
     # ------------------------------------------------------------------ geometry
     @property
@@ -266,13 +292,13 @@ class Platform:
 
     @cached_property
     def hull_centres(self) -> np.ndarray:
-        """Hull centres in the grid frame (metres), shape (n, 2)."""
+        """Hull centres in the frame of description (metres), shape (n, 2)."""
         c = np.array(self._cells, dtype=float)
-        return c * np.array([self.hull.length, self.hull.width])
+        return c * np.array([self.hull.length, self.hull.width]) + np.array(self._origin)
 
     @cached_property
     def cm(self) -> np.ndarray:
-        """Centre of mass in the grid frame (metres), shape (2,)."""
+        """Centre of mass in the frame of description (metres), shape (2,)."""
         return self.hull_centres.mean(axis=0)
 
     @cached_property
@@ -338,11 +364,13 @@ class Platform:
 
     def __repr__(self) -> str:
         ids = "" if self._ids == tuple(range(self.n_hulls)) else f", hull_ids={list(self._ids)}"
-        return f"Platform(name={self.name!r}, cells={list(self._cells)}{ids})"
+        org = "" if self._origin == (0.0, 0.0) else f", origin={self._origin}"
+        return f"Platform(name={self.name!r}, cells={list(self._cells)}{ids}{org})"
 
     def __eq__(self, other: object) -> bool:
         return (isinstance(other, Platform) and other._cells == self._cells
-                and other._ids == self._ids and other.hull is self.hull)
+                and other._ids == self._ids and other.hull is self.hull
+                and other._origin == self._origin)
 
     def __hash__(self) -> int:
         return hash(self._cells)

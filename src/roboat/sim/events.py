@@ -12,28 +12,40 @@ of runs): what a run must remember (failed thrusters) lives in ``loop["state"]``
 =================  ===============================  =========================================
 kind               keys                             effect
 =================  ===============================  =========================================
-thruster_failure   hull, thruster ("f1".."f4"),     that thruster gives no force from ``t``
+thruster_failure   hull (id), thruster ("f1".."f4"), that thruster gives no force from ``t``
                    known (default true)             on; if known, ``controller.fail_thruster``
 sensor_dropout     duration (s > 0)                 E, N, psi are NaN for [t, t + duration);
                                                     the IMU yaw rate still arrives
 outlier            size (m > 0), direction (rad,    one position measurement jumps by size
                    default 0, from east, CCW)       in that direction
 nan_measurement    (none)                           the whole measurement is NaN, one sample
-latch              cell [i, j]                      a hull latches at the free, edge-adjacent
-                                                    cell (plant and ``controller.set_platform``)
-unlatch            hull                             that hull leaves (platform stays connected)
+latch              cell [i, j], hull_id (default    a hull latches at the free, edge-adjacent
+                   largest id + 1), known (default  cell (plant; if known,
+                   true), fails_after (s > 0,       ``controller.set_platform``); with
+                   default never)                   fails_after it floats free that much later
+unlatch            hull (id), known (default true)  that hull leaves (platform stays connected)
 current_change     current [E, N] (m/s)             the water current changes
 =================  ===============================  =========================================
 
 Thrusters ``f1``..``f4`` of a hull are its port and starboard forward thrusters and its
-bow and stern lateral thrusters (:mod:`roboat.model.vessel`); hull ``h`` thruster ``fk`` is
-platform thruster ``4 h + k - 1``. Hull indices refer to the platform's cells at the
-event's time (a latch appends a cell; an unlatch removes one and later hulls move down).
+bow and stern lateral thrusters (:mod:`roboat.model.vessel`). Hulls are addressed by their
+stable id (:attr:`roboat.model.platform.Platform.hull_ids`: 0 .. n-1 in the initial cell
+order, a latched hull gets the largest id so far + 1 unless ``hull_id`` says otherwise), so
+an event means the same hull whatever latched or left before it. Thruster ``h<id>_f<k>``
+is platform thruster ``4 * platform.index_of(id) + k - 1``.
+
+**Unannounced changes** (``known = false``) are what a real platform meets: the
+controller is not told. A hull that latches unannounced announces only its id (its
+thrusters become commandable and echo their force: the runner's thruster bus); a hull that
+leaves unannounced keeps receiving commands and echoing them but no longer moves the
+platform. A failed latch (``fails_after = T``) is a told latch whose hull floats free,
+unannounced, T s later. Runs with unannounced changes are honest runs
+(:func:`roboat.sim.run_closed_loop`): per-thruster echo, never tau.
 
 When the platform changes, the body frame's origin (the centre of mass) moves: the
 plant's position is shifted by ``R(psi) (cm_new - cm_old)`` and its body velocity is that
 of the rigid body at the new origin, so the hulls do not jump. Failed thrusters stay
-failed through a latch or unlatch (they are tracked by hull cell; a hull that unlatches
+failed through a latch or unlatch (they are tracked by hull id; a hull that unlatches
 takes its failures with it).
 """
 
@@ -49,8 +61,8 @@ import numpy as np
 from ..model.platform import Platform, PlatformError
 
 __all__ = ["Event", "EventError", "ThrusterFailure", "SensorDropout", "Outlier",
-           "NanMeasurement", "Latch", "Unlatch", "CurrentChange", "EVENT_KINDS", "THRUSTERS",
-           "event_from_table", "check_sequence", "events_from_tables"]
+           "NanMeasurement", "Latch", "Unlatch", "FloatFree", "CurrentChange", "EVENT_KINDS",
+           "THRUSTERS", "event_from_table", "check_sequence", "events_from_tables", "expand_events"]
 
 THRUSTERS = ("f1", "f2", "f3", "f4")
 """Names of a hull's thrusters, in platform order (port, starboard, bow, stern)."""
@@ -69,16 +81,25 @@ def _count(loop: Mapping[str, Any], key: str, n: int = 1) -> None:
     counters[key] = counters.get(key, 0) + n
 
 
-def _failures(loop: Mapping[str, Any]) -> dict[tuple[int, int], dict[int, bool]]:
-    """Failed thrusters of this run by hull cell: ``{cell: {k: known}}``."""
+def _failures(loop: Mapping[str, Any]) -> dict[int, dict[int, bool]]:
+    """Failed thrusters of this run by hull id: ``{hull id: {k: known}}``."""
     return loop["state"].setdefault("failed_thrusters", {})
 
 
-def _check_hull(hull: int, p: Platform) -> None:
-    if not 0 <= hull < p.n_hulls:
-        raise EventError(f"hull {hull} is out of range: the platform has {p.n_hulls} "
-                         f"hull{'s' * (p.n_hulls != 1)} at that time (cells {_cells(p)}; "
-                         f"hull must be in [0, {p.n_hulls - 1}])")
+def _check_hull(hull: int, p: Platform) -> int:
+    """The index of hull id ``hull`` in ``p``; :class:`EventError` if it is not there."""
+    if hull not in p.hull_ids:
+        raise EventError(f"no hull with id {hull} on the platform at that time (hull ids "
+                         f"{list(p.hull_ids)}, cells {_cells(p)})")
+    return p.index_of(hull)
+
+
+def _bus(loop: Mapping[str, Any], what: str) -> Any:
+    bus = loop.get("bus")
+    if bus is None:
+        raise EventError(f"{what} needs an honest run (per-thruster echo): run_closed_loop "
+                         "with honest=True (automatic when an event is unannounced)")
+    return bus
 
 
 @dataclass(frozen=True)
@@ -107,7 +128,7 @@ class Event:
 
 @dataclass(frozen=True)
 class ThrusterFailure(Event):
-    """Thruster ``thruster`` of hull ``hull`` gives no force from ``t`` on."""
+    """Thruster ``thruster`` of the hull with id ``hull`` gives no force from ``t`` on."""
 
     hull: int
     thruster: str
@@ -128,12 +149,12 @@ class ThrusterFailure(Event):
     def apply(self, loop: Mapping[str, Any]) -> None:
         super().apply(loop)
         plant, ctrl = loop["plant"], loop["controller"]
-        index = plant.platform.hull.n_thrusters * self.hull + self.k
+        index = plant.platform.hull.n_thrusters * plant.platform.index_of(self.hull) + self.k
         plant.fail_thruster(index)
-        per_hull = _failures(loop).setdefault(plant.platform.cells[self.hull], {})
+        per_hull = _failures(loop).setdefault(self.hull, {})
         per_hull[self.k] = per_hull.get(self.k, False) or self.known
         if self.known and hasattr(ctrl, "fail_thruster"):
-            ctrl.fail_thruster(index)
+            ctrl.fail_thruster(_controller_index(ctrl, plant.platform, index))
         _count(loop, "thruster_failures")
 
     def describe(self) -> str:
@@ -197,10 +218,19 @@ class NanMeasurement(Event):
         return f"{self.label}: one all-NaN measurement"
 
 
-def _switch_platform(loop: Mapping[str, Any], new: Platform) -> None:
-    """Give plant and controller the new platform, keeping the hulls' motion and failures."""
+def _controller_index(ctrl: Any, platform: Platform, index: int) -> int:
+    """A plant thruster index in the controller's own order (by name when it has one)."""
+    names = getattr(ctrl, "thruster_names", None)
+    if names is None:
+        return index
+    return list(names).index(platform.thruster_names[index])
+
+
+def _switch_platform(loop: Mapping[str, Any], new: Platform, tell: bool = True) -> None:
+    """Give the plant (and, if ``tell``, the controller) the new platform, keeping the
+    hulls' motion and failures."""
     plant, ctrl = loop["plant"], loop["controller"]
-    if not hasattr(ctrl, "set_platform"):
+    if tell and not hasattr(ctrl, "set_platform"):
         raise EventError(f"the controller ({type(ctrl).__name__}) has no set_platform(platform): "
                          "it cannot follow a platform change")
     old = plant.platform
@@ -212,25 +242,35 @@ def _switch_platform(loop: Mapping[str, Any], new: Platform) -> None:
     x[3] -= x[5] * d[1]  # rigid-body velocity at the new origin
     x[4] += x[5] * d[0]
     plant.set_platform(new)  # resets every thruster to working
-    ctrl.set_platform(new)
+    if tell:
+        ctrl.set_platform(new)
     failures = _failures(loop)
-    for cell in [c for c in failures if c not in new.cells]:
-        del failures[cell]  # the hull left with its broken thrusters
+    for hid in [h for h in failures if h not in new.hull_ids]:
+        del failures[hid]  # the hull left with its broken thrusters
     n = new.hull.n_thrusters
-    for cell, per_hull in failures.items():
-        h = new.cells.index(cell)
+    for hid, per_hull in failures.items():
+        h = new.index_of(hid)
         for k, known in per_hull.items():
             plant.fail_thruster(n * h + k)
-            if known and hasattr(ctrl, "fail_thruster"):
-                ctrl.fail_thruster(n * h + k)
+            if tell and known and hasattr(ctrl, "fail_thruster"):
+                ctrl.fail_thruster(_controller_index(ctrl, new, n * h + k))
     _count(loop, "platform_changes")
 
 
 @dataclass(frozen=True)
 class Latch(Event):
-    """A hull latches at ``cell`` [i, j] (free and edge-adjacent to the platform)."""
+    """A hull latches at ``cell`` [i, j] (free and edge-adjacent to the platform).
+
+    ``hull_id`` is its id (default: the largest id so far + 1). ``known = False``: the
+    controller is not told (the hull announces only its id). ``fails_after``: the latch
+    does not hold; the hull floats free, unannounced, that many seconds later
+    (:class:`FloatFree`, added by :func:`expand_events`).
+    """
 
     cell: tuple[int, int]
+    known: bool = True
+    fails_after: float | None = None
+    hull_id: int | None = None
     kind: str = field(default="latch", init=False)
 
     def check(self, platform: Platform) -> Platform:
@@ -240,48 +280,82 @@ class Latch(Event):
                                                         (i, j - 1)) if nb not in cells})
         hint = f"free adjacent cells: {[list(c) for c in free]}"
         if cell in cells:
-            raise EventError(f"cell {list(cell)} is occupied (hull {cells.index(cell)} of the "
-                             f"platform {_cells(platform)} at that time); {hint}")
+            raise EventError(f"cell {list(cell)} is occupied (hull {platform.hull_ids[cells.index(cell)]} "
+                             f"of the platform {_cells(platform)} at that time); {hint}")
         if cell not in free:
             raise EventError(f"cell {list(cell)} is not edge-adjacent to the platform "
                              f"{_cells(platform)} at that time; {hint}")
-        return platform.with_hull(cell)
+        if self.hull_id is not None and self.hull_id in platform.hull_ids:
+            raise EventError(f"hull_id {self.hull_id} is already on the platform (hull ids "
+                             f"{list(platform.hull_ids)})")
+        return platform.with_hull(cell, hull_id=self.hull_id)
 
     def apply(self, loop: Mapping[str, Any]) -> None:
         super().apply(loop)
-        _switch_platform(loop, self.check(loop["plant"].platform))
+        new = self.check(loop["plant"].platform)
+        if not self.known:
+            _bus(loop, "an unannounced latch").attach(new.hull_ids[-1])
+        _switch_platform(loop, new, tell=self.known)
         _count(loop, "latches")
 
     def describe(self) -> str:
-        return f"{self.label}: a hull latches at cell {list(self.cell)}"
+        who = "a hull" if self.hull_id is None else f"hull {self.hull_id}"
+        told = "" if self.known else " (unannounced: only its id)"
+        fails = "" if self.fails_after is None else f"; the latch fails after {self.fails_after:g} s"
+        return f"{self.label}: {who} latches at cell {list(self.cell)}{told}{fails}"
 
 
 @dataclass(frozen=True)
 class Unlatch(Event):
-    """Hull ``hull`` leaves the platform (which must stay connected)."""
+    """The hull with id ``hull`` leaves the platform (which must stay connected).
+
+    ``known = False``: the controller is not told; the hull keeps receiving commands
+    and echoing them, but no longer moves the platform.
+    """
 
     hull: int
+    known: bool = True
     kind: str = field(default="unlatch", init=False)
 
     def check(self, platform: Platform) -> Platform:
-        _check_hull(self.hull, platform)
-        cell = list(platform.cells[self.hull])
+        index = _check_hull(self.hull, platform)
+        cell = list(platform.cells[index])
         if platform.n_hulls == 1:
             raise EventError(f"hull {self.hull} (cell {cell}) is the last hull: "
                              "a platform cannot lose its only hull")
         try:
-            return platform.without_hull(self.hull)
+            return platform.without_hull(index)
         except PlatformError as exc:
             raise EventError(f"unlatching hull {self.hull} (cell {cell}) of the platform "
                              f"{_cells(platform)} would disconnect it: {exc}") from None
 
     def apply(self, loop: Mapping[str, Any]) -> None:
         super().apply(loop)
-        _switch_platform(loop, self.check(loop["plant"].platform))
+        new = self.check(loop["plant"].platform)
+        if not self.known:
+            _bus(loop, "an unannounced unlatch").detach(self.hull)
+        _switch_platform(loop, new, tell=self.known)
         _count(loop, "unlatches")
 
     def describe(self) -> str:
-        return f"{self.label}: hull {self.hull} unlatches"
+        told = "" if self.known else " (unannounced)"
+        return f"{self.label}: hull {self.hull} unlatches{told}"
+
+
+@dataclass(frozen=True)
+class FloatFree(Unlatch):
+    """A failed latch: hull ``hull`` floats free, unannounced (from ``Latch.fails_after``)."""
+
+    known: bool = field(default=False, init=False)
+    kind: str = field(default="float_free", init=False)
+    latch: str = field(default="", compare=False, repr=False)  # the latch event, for messages
+
+    def apply(self, loop: Mapping[str, Any]) -> None:
+        super().apply(loop)
+        _count(loop, "failed_latches")
+
+    def describe(self) -> str:
+        return f"{self.label}: the latch of hull {self.hull} fails, it floats free (unannounced)"
 
 
 @dataclass(frozen=True)
@@ -329,13 +403,14 @@ def _spec(ok: Callable[[Any], bool], what: str, conv: Callable[[Any], Any]) -> A
     return check
 
 
-_HULL = _spec(lambda v: _isint(v) and v >= 0, "an integer >= 0 (a hull index)", int)
+_HULL = _spec(lambda v: _isint(v) and v >= 0, "an integer >= 0 (a hull id)", int)
+_KNOWN = _spec(lambda v: isinstance(v, bool), "true or false", bool)
 _KEYS: dict[str, dict[str, tuple[bool, Any]]] = {  # kind -> key -> (required, check)
     "thruster_failure": {
         "hull": (True, _HULL),
         "thruster": (True, _spec(lambda v: v in THRUSTERS, "one of " + ", ".join(
             f'"{n}"' for n in THRUSTERS) + " (port, starboard, bow, stern)", str)),
-        "known": (False, _spec(lambda v: isinstance(v, bool), "true or false", bool))},
+        "known": (False, _KNOWN)},
     "sensor_dropout": {"duration": (True, _spec(lambda v: _isnum(v) and v > 0,
                                                 "a finite number > 0 (s)", float))},
     "outlier": {"size": (True, _spec(lambda v: _isnum(v) and v > 0, "a finite number > 0 (m)", float)),
@@ -343,8 +418,13 @@ _KEYS: dict[str, dict[str, tuple[bool, Any]]] = {  # kind -> key -> (required, c
     "nan_measurement": {},
     "latch": {"cell": (True, _spec(lambda v: isinstance(v, list) and len(v) == 2 and all(
         _isint(c) for c in v), "[i, j], two integers (a free cell edge-adjacent to the platform)",
-        lambda v: (int(v[0]), int(v[1]))))},
-    "unlatch": {"hull": (True, _HULL)},
+        lambda v: (int(v[0]), int(v[1])))),
+        "known": (False, _KNOWN),
+        "fails_after": (False, _spec(lambda v: _isnum(v) and v > 0,
+                                     "a finite number > 0 (s after the latch)", float)),
+        "hull_id": (False, _spec(lambda v: _isint(v) and v >= 0,
+                                 "an integer >= 0 (a hull id not on the platform)", int))},
+    "unlatch": {"hull": (True, _HULL), "known": (False, _KNOWN)},
     "current_change": {"current": (True, _spec(lambda v: isinstance(v, list) and len(v) == 2 and all(
         _isnum(c) for c in v), "[E, N], two finite numbers (m/s)", lambda v: (float(v[0]), float(v[1]))))},
 }
@@ -394,23 +474,57 @@ def event_from_table(data: Any, index: int = 0, duration: float | None = None) -
     return EVENT_KINDS[kind](float(t), **kw)
 
 
+def _play(events: Sequence[Event], platform: Platform,
+          names: Sequence[str] | None = None) -> tuple[list[Event], list[Platform], list[Platform]]:
+    """Play ``events`` in time order (stable, like the runner), adding the
+    :class:`FloatFree` of every latch with ``fails_after``. Returns the played events,
+    the platform after each of them, and the platform after each given event."""
+    import heapq
+
+    order = sorted(range(len(events)), key=lambda i: events[i].t)
+    queue = [(events[i].t, 0, n, i, events[i]) for n, i in enumerate(order)]
+    heapq.heapify(queue)
+    seq = len(queue)
+    played: list[Event] = []
+    states: list[Platform] = []
+    after: list[Platform] = [platform] * len(events)
+    while queue:
+        _, _, _, i, ev = heapq.heappop(queue)
+        name = (names[i] if names is not None else f"events[{i}]") if i >= 0 else None
+        try:
+            platform = ev.check(platform)
+        except EventError as exc:
+            if name is None:
+                raise EventError(f"{ev.latch}: its latch fails at t={float(ev.t)}: "  # type: ignore[attr-defined]
+                                 f"{exc}") from None
+            raise EventError(f"{name} ({ev.label}): {exc}") from None
+        played.append(ev)
+        states.append(platform)
+        if i >= 0:
+            after[i] = platform
+        if isinstance(ev, Latch) and ev.fails_after is not None:
+            ff = FloatFree(ev.t + ev.fails_after, platform.hull_ids[-1], latch=f"{name} ({ev.label})")
+            heapq.heappush(queue, (ff.t, 1, seq, -1, ff))
+            seq += 1
+    return played, states, after
+
+
+def expand_events(events: Sequence[Event], platform: Platform) -> list[Event]:
+    """The events in the order the runner applies them, with a :class:`FloatFree` after
+    every latch that has ``fails_after``. Raises :class:`EventError` naming the first
+    event that cannot happen."""
+    return _play(events, platform)[0]
+
+
 def check_sequence(events: Sequence[Event], platform: Platform,
                    names: Sequence[str] | None = None) -> list[Platform]:
     """Play the events in time order against ``platform`` (as the runner will).
 
     Returns the platform after each event (in the given order). Raises
-    :class:`EventError` naming the first event that cannot happen.
+    :class:`EventError` naming the first event that cannot happen (a failed latch's
+    floating free is named by its latch event).
     """
-    order = sorted(range(len(events)), key=lambda i: events[i].t)  # stable, like the runner
-    after: list[Platform] = [platform] * len(events)
-    for i in order:
-        try:
-            platform = events[i].check(platform)
-        except EventError as exc:
-            name = names[i] if names is not None else f"events[{i}]"
-            raise EventError(f"{name} ({events[i].label}): {exc}") from None
-        after[i] = platform
-    return after
+    return _play(events, platform, names)[2]
 
 
 def events_from_tables(tables: Any, platform: Platform,

@@ -14,6 +14,8 @@ from .. import interrupts
 from ..control.command import Command, Controller
 from ..model.results import RunResult
 from .limits import check_run_size, diverged
+from .bus import ThrusterBus
+from .events import expand_events
 from .plant import Plant
 from .sensors import Sensors
 
@@ -115,6 +117,8 @@ def run_closed_loop(
     measurement_hook: Callable[[float, np.ndarray], np.ndarray] | None = None,
     progress: Callable[[float], None] | None = None,
     meta: dict[str, Any] | None = None,
+    honest: bool | None = None,
+    stop: Callable[[float], bool] | None = None,
 ) -> RunResult:
     """Run the loop: measure -> controller.step -> plant.advance, every ``dt`` seconds.
 
@@ -144,6 +148,21 @@ def run_closed_loop(
         Called with the fraction done after each sample.
     meta : dict, optional
         Copied into the result's ``meta``.
+    honest : bool, optional
+        Give the controller only what a boat can sense: ``y = [E, N, psi, r]`` (no tau:
+        nobody measures it) and, if the controller has ``observe_thrusters(names,
+        forces, announced)``, each thruster's echo of the previous sample (names
+        ``h<id>_f<k>``, applied forces, hull ids announced by an unannounced latch)
+        before ``step``. Commands are routed by name (``controller.thruster_names``, or
+        its ``platform.thruster_names``) through a :class:`~roboat.sim.bus.ThrusterBus`,
+        so a controller that was not told of a change still drives what is there. Default:
+        on when the controller has ``observe_thrusters``, a platform change is unannounced
+        (``latch``/``unlatch`` with ``known = false``, ``fails_after``) or the sensors have
+        an ``antenna`` hull.
+        The ``forces`` log then holds the commands the platform's thrusters received.
+    stop : callable, optional
+        ``stop(t) -> bool`` after each sample: True ends the run there (completed, with
+        ``meta["stopped_at"]``), e.g. once a manoeuvre has done its job.
 
     Returns
     -------
@@ -193,10 +212,21 @@ def run_closed_loop(
     detections: list[dict[str, Any]] = []
     fault_times: dict[str, float] = {}
     n_detected = len(getattr(controller, "detected_failures", None) or [])
-    pending = sorted(events, key=lambda e: e.t)
+    pending = expand_events(events, plant.platform) if events else []
+    if honest is None:
+        honest = (callable(getattr(controller, "observe_thrusters", None))
+                  or getattr(sensors, "antenna", None) is not None
+                  or any(getattr(e, "kind", "") in ("latch", "unlatch", "float_free")
+                         and not e.known for e in pending))
     corrupting: list[Any] = []  # applied events still corrupting measurements
     state: dict[str, Any] = {"counters": {}, "platform_log": []}
     loop = {"plant": plant, "sensors": sensors, "controller": controller, "state": state}
+    bus = ThrusterBus(plant) if honest else None
+    if bus is not None:
+        loop["bus"] = bus
+        observe = getattr(controller, "observe_thrusters", None)
+        echo: tuple[tuple[str, ...], np.ndarray] | None = None
+        meta["honest"] = True
     tau_prev = np.zeros(3)
     k_done = 0
     completed = False
@@ -223,7 +253,7 @@ def run_closed_loop(
             if why is not None:
                 meta["diverged"] = True
                 raise RuntimeError(f"diverged at t = {t:g} s: {why}")
-            ym = sensors.measure(x)
+            ym = sensors.measure(x, plant.platform) if bus is not None else sensors.measure(x)
             if corrupting:
                 for ev in corrupting:
                     ym = np.asarray(ev.corrupt(t, ym), dtype=float)
@@ -233,17 +263,29 @@ def run_closed_loop(
                               if t + dt < ev.t + float(getattr(ev, "duration", 0.0) or 0.0) - 1e-9]
             if measurement_hook is not None:
                 ym = measurement_hook(t, ym)
-            y = np.concatenate([ym, tau_prev])
+            if bus is None:
+                y = np.concatenate([ym, tau_prev])
+            else:
+                y = ym
+                if observe is not None and echo is not None:
+                    observe(echo[0], echo[1], bus.take_announced())
             t0 = time.perf_counter()
             cmd = controller.step(t, y)
             t_step = time.perf_counter() - t0
             if not isinstance(cmd, Command):
                 cmd = Command(forces=np.asarray(cmd, dtype=float))
             f_cmd = np.asarray(cmd.forces, dtype=float).reshape(-1)
-            if f_cmd.shape[0] != plant.platform.n_thrusters:
+            if bus is not None:
+                names = getattr(controller, "thruster_names", None)
+                if names is None:
+                    names = controller.platform.thruster_names  # type: ignore[attr-defined]
+                f_cmd, f_det = bus.route(names, f_cmd)
+            elif f_cmd.shape[0] != plant.platform.n_thrusters:
                 raise ValueError(f"controller returned {f_cmd.shape[0]} forces for "
                                  f"{plant.platform.n_thrusters} thrusters")
             f_applied = plant.advance(f_cmd, dt)
+            if bus is not None:
+                echo = (bus.names, bus.echo(f_applied, f_det))
             tau_prev = plant._B @ f_applied
             n_now = f_cmd.shape[0]
             if n_now != buf["forces"].shape[1]:  # platform changed size: widen the log
@@ -280,6 +322,9 @@ def run_closed_loop(
             if progress is not None:
                 progress(k_done / K)
             interrupts.check()  # a signal that a guard swallowed stops the run here
+            if stop is not None and stop(t):
+                meta["stopped_at"] = t
+                break
         completed = True
     except KeyboardInterrupt as exc:
         meta["interrupted"] = True

@@ -32,6 +32,9 @@ is unknown (the message lists the keys of the kind).
     position_std = 0.05      # m
     heading_std = 0.07       # rad
     yaw_rate_std = 0.01      # rad/s
+    # antenna = 0            # hull id carrying the position fix (its centre is measured);
+    #                          absent: the centre of mass (no real platform can); with
+    #                          [discovery] the default is the smallest hull id
 
     [disturbance]
     current = [0.0, 0.0]     # water current [E, N] (m/s)
@@ -79,11 +82,29 @@ is unknown (the message lists the keys of the kind).
     [plant]
     dt = 0.01                # truth-plant RK4 step (s), in (0, 0.02]
 
+    # [discovery]            # present: configuration discovery (roboat.control.discovery):
+    #                          an honest run (antenna fix, per-thruster echo, never tau) with
+    #                          the controller wrapped by a LayoutSupervisor
+    # start = "motion"       # motion (identify the layout while tracking) | reports (build it
+    #                          from latch reports, then check it) | told (the true layout)
+    # reports = [{hull = 0, bow = 1}, {hull = 1, stern = 0}]  # start = "reports": what each
+    #                          hull's latches sense, sides bow | stern | port | starboard ->
+    #                          hull id (default: what the simulated latches sense)
+    # excitation = 15.0      # N RMS per thruster while the layout is unknown, in [0, 35]
+    # latch_excitation = 20.0  # N peak per thruster locating a hull that latched unannounced
+    # watch = 6.0            # N RMS null-space probe while the layout is believed (0: off)
+    # hold = 2               # samples each excitation value is held, integer >= 1
+    # confidence = 0.999     # posterior at which a layout is reported, in (0.5, 1)
+    # persist = 5            # samples a layout must stay above it, integer >= 1
+    # min_time = 2.0         # s of data before a layout is reported from motion, >= 0
+
     # [[events]]             # any number of faults / reconfigurations: roboat.sim.events
     # t = 40.0               # time (s), in [0, duration]; then the kind and its keys:
-    # kind = "latch"         # thruster_failure (hull, thruster, known) | sensor_dropout
+    # kind = "latch"         # thruster_failure (hull id, thruster, known) | sensor_dropout
     # cell = [1, 1]          # (duration) | outlier (size, direction) | nan_measurement |
-    #                        # latch (cell) | unlatch (hull) | current_change (current)
+    #                        # latch (cell, known, fails_after, hull_id) | unlatch (hull id,
+    #                        # known) | current_change (current); known = false: the
+    #                        # controller is not told (an honest run)
 
 **Size caps** (fixed; checked when the file is loaded, before anything is allocated; the
 message names the key and the cap):
@@ -139,7 +160,8 @@ from ..sim.limits import MAX_DURATION_S, check_run_size
 __all__ = ["Scenario", "ScenarioError", "load_scenario", "simulate", "override", "top_speed",
            "PlatformConfig", "PathConfig", "SensorsConfig", "WavesConfig", "DisturbanceConfig",
            "ControllerConfig", "InitialConfig", "PlantConfig", "MAX_HORIZON", "MAX_INTEGRATOR_STEPS",
-           "MAX_MODEL_STEP", "MAX_LAPS", "MAX_WAVE_COMPONENTS", "MAX_HULLS", "MAX_DURATION_S"]
+           "MAX_MODEL_STEP", "MAX_LAPS", "MAX_WAVE_COMPONENTS", "MAX_HULLS", "MAX_DURATION_S",
+           "DiscoveryConfig"]
 
 MAX_HORIZON = 200
 """Largest ``controller.horizon`` and ``controller.mhe_horizon`` (samples; 40 s at 5 Hz)."""
@@ -273,6 +295,29 @@ class SensorsConfig:
     position_std: float = _f(0.05, _num(ge=0))
     heading_std: float = _f(0.07, _num(ge=0))
     yaw_rate_std: float = _f(0.01, _num(ge=0))
+    antenna: int | None = _f(None, _int(0))
+
+
+_START = ("motion", "reports", "told")
+
+
+@dataclass(frozen=True)
+class DiscoveryConfig:
+    """``[discovery]``: what configuration discovery starts from, and its settings
+    (:class:`roboat.control.discovery.DiscoveryOptions`)."""
+    start: str = _f("motion", _choice(*_START))
+    reports: tuple[dict[str, int], ...] | None = _f(None, _check(
+        lambda v: isinstance(v, list) and bool(v) and all(isinstance(r, dict) for r in v),
+        "a non-empty list of tables {hull = id, bow | stern | port | starboard = id}",
+        lambda v: tuple(dict(r) for r in v)))
+    excitation: float = _f(15.0, _num(ge=0, le=35))
+    latch_excitation: float = _f(20.0, _num(ge=0, le=35))
+    watch: float = _f(6.0, _num(ge=0, le=35))
+    hold: int = _f(2, _int(1))
+    confidence: float = _f(0.999, _check(lambda v: _isnum(v) and 0.5 < v < 1,
+                                         "a number in (0.5, 1)", float))
+    persist: int = _f(5, _int(1))
+    min_time: float = _f(2.0, _num(ge=0))
 
 
 @dataclass(frozen=True)
@@ -347,6 +392,7 @@ class Scenario:
     initial: InitialConfig = field(default_factory=InitialConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
     events: tuple[Event, ...] = _f((), _any)  # checked against the platform in _from_dict
+    discovery: DiscoveryConfig | None = _f(None, _any)  # read in _from_dict
     source: str = field(default="scenario", compare=False, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -514,7 +560,14 @@ def _from_dict(data: Any, src: str) -> Scenario:
     for i, ev in enumerate(events):
         if getattr(ev, "kind", None) == "current_change":
             _check_speed(sc, platform, ev.current, f"events[{i}].current")
-    return replace(sc, events=events)
+    sc = replace(sc, events=events)
+    if top["discovery"] is not None:
+        sc = replace(sc, discovery=DiscoveryConfig(**_table(src, top["discovery"], "discovery",
+                                                           DiscoveryConfig)))
+    from .discovery import check_discovery  # the antenna stays on; reports are consistent
+
+    check_discovery(sc)
+    return sc
 
 
 def top_speed(platform: Platform, quadratic_drag: Sequence[float] | None = None) -> float:
@@ -647,11 +700,20 @@ def simulate(scenario: Scenario | str | Path | Mapping[str, Any],
     plant = Plant(platform, x0, dt=sc.plant.dt, current=d.current, waves=waves,
                   thruster_lag=d.thruster_lag, reverse_efficiency=d.reverse_efficiency,
                   quadratic_drag=None if d.quadratic_drag is None else np.array(d.quadratic_drag))
-    sensors = Sensors(**asdict(s), seed=sc.seed)
-    controller = sc.build_controller(platform, reference)
     duration = reference.end_time if sc.duration is None else sc.duration
+    if sc.discovery is not None:
+        from .discovery import build_supervisor
+
+        controller = build_supervisor(sc, platform, reference)
+        sensors = Sensors(**{**asdict(s), "antenna": controller.antenna}, seed=sc.seed)
+    else:
+        sensors = Sensors(**asdict(s), seed=sc.seed)
+        controller = sc.build_controller(platform, reference)
     meta = {"scenario": sc.to_dict(), "controller": sc.controller.kind, "seed": sc.seed,
             "name": sc.name, "platform": platform.name,
             "alpha_names": list(getattr(controller, "param_names", None) or [])}
-    return run_closed_loop(plant, sensors, controller, reference, duration, dt=sc.controller.dt,
-                           events=(*sc.events, *events), progress=progress, meta=meta)
+    result = run_closed_loop(plant, sensors, controller, reference, duration, dt=sc.controller.dt,
+                             events=(*sc.events, *events), progress=progress, meta=meta)
+    if sc.discovery is not None:
+        result.meta["discovery"] = controller.report()
+    return result

@@ -1,0 +1,211 @@
+"""A bank of yaw Kalman filters, one per candidate layout: which layout explains the data.
+
+Every hypothesis is a :class:`~roboat.model.platform.Platform` (its hull ids, cells, and
+through them the moment arms, yaw inertia and damping of :mod:`.yaw`). Each runs a Kalman
+filter on ``[r, b]`` (yaw rate and an unmodelled moment that drifts as a random walk)
+driven by the thrust echo, and scores the yaw-rate measurements by their innovations'
+log-likelihood. The posterior over the bank (equal priors) is the confidence; the
+normalised innovation squared (NIS, mean 1 for the right model) says whether the best
+hypothesis explains the data at all or only better than the others.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from ...model.platform import Platform
+from .yaw import YawData, layout_coefficients, yaw_physics
+
+__all__ = ["HypothesisBank", "layout_key"]
+
+_LOG2PI = math.log(2.0 * math.pi)
+
+
+def layout_key(p: Platform) -> tuple:
+    """A hashable key of a layout up to translation (hull id -> cell minus the minimum)."""
+    i0 = min(c[0] for c in p.cells)
+    j0 = min(c[1] for c in p.cells)
+    return tuple(sorted((h, (c[0] - i0, c[1] - j0)) for h, c in zip(p.hull_ids, p.cells)))
+
+
+class HypothesisBank:
+    """Kalman filters of the yaw rate under candidate layouts, run on one :class:`YawData`.
+
+    Parameters
+    ----------
+    data : YawData
+        The shared history.
+    dt : float
+        Sample time (s).
+    yaw_rate_std : float
+        Measurement sigma of the yaw rate (rad/s).
+    model_std : float
+        Per-sample process sigma on the yaw rate (rad/s): what the model misses.
+    bias_std : float
+        Per-sample random-walk sigma of the unmodelled moment (N m).
+    bias0 : float
+        Initial sigma of the unmodelled moment (N m).
+    forget : float
+        Time constant (s) over which the log-likelihood forgets (``inf``: never).
+    settle : int
+        Samples after a filter starts before its innovations count in the NIS.
+    """
+
+    def __init__(self, data: YawData, dt: float, yaw_rate_std: float = 0.01,
+                 model_std: float = 0.002, bias_std: float = 0.05, bias0: float = 2.0,
+                 forget: float = math.inf, settle: int = 5):
+        self.data = data
+        self.dt = float(dt)
+        self.R = max(float(yaw_rate_std), 1e-4) ** 2
+        self.q_r = float(model_std) ** 2
+        self.q_b = float(bias_std) ** 2
+        self.p_b0 = float(bias0) ** 2
+        self.lam = 0.0 if forget == 0 else math.exp(-self.dt / forget) if math.isfinite(forget) else 1.0
+        self.settle = int(settle)
+        self.layouts: list[Platform] = []
+        self._keys: dict[tuple, int] = {}
+        self._ncol = 0
+        self.C = np.zeros((0, 0, 3))
+        for name in ("a", "g", "kappa", "r", "b", "P00", "P01", "P11", "ll", "nis", "cnt", "start"):
+            setattr(self, name, np.zeros(0))
+        self.k_next = data.n  # the next sample index the filters have not seen
+
+    # ------------------------------------------------------------------ membership
+    def __len__(self) -> int:
+        return len(self.layouts)
+
+    def index(self, p: Platform) -> int | None:
+        """Index of layout ``p`` in the bank (same layout up to translation), or None."""
+        return self._keys.get(layout_key(p))
+
+    def add(self, layouts: Sequence[Platform], k_from: int | None = None,
+            state: dict[str, float] | None = None) -> list[int]:
+        """Add the layouts that are not in the bank yet, each filtered over the history
+        from sample ``k_from`` (default: where the bank's filters started) to now; returns
+        the indices of all given layouts. ``state`` (``r, b, P00, P01, P11`` at sample
+        ``k_from``, e.g. :meth:`state` of a filter that ran until then) starts the new
+        filters instead of the measurement and the broad prior on the unmodelled moment."""
+        for p in layouts:
+            for h in p.hull_ids:
+                self.data.column(h)
+        self._sync_columns()
+        fresh: list[Platform] = []
+        for p in layouts:
+            key = layout_key(p)
+            if key not in self._keys:
+                self._keys[key] = len(self.layouts) + len(fresh)
+                fresh.append(p)
+        if fresh:
+            start = self.k_next if k_from is None else int(k_from)
+            if k_from is None and len(self.start):
+                start = int(self.start.min())
+            start = max(start, self.data.k0)
+            h = len(fresh)
+            C = np.stack([layout_coefficients(p, self.data.ids) for p in fresh])
+            phys = np.array([yaw_physics(p, self.dt) for p in fresh]).reshape(h, 3)
+            cols = {"a": phys[:, 0], "g": phys[:, 1], "kappa": phys[:, 2]}
+            init = self._initial(start, h)
+            if state is not None:
+                for name in ("r", "b", "P00", "P01", "P11"):
+                    init[name] = np.full(h, float(state[name]))
+            sub = {**cols, **init}
+            self._run(sub, C, start, self.k_next)
+            self.layouts.extend(fresh)
+            self.C = np.concatenate([self.C, C], axis=0) if self.C.size else C
+            for name, v in sub.items():
+                setattr(self, name, np.concatenate([getattr(self, name), v]))
+        return [self._keys[layout_key(p)] for p in layouts]
+
+    def keep(self, indices: Sequence[int]) -> None:
+        """Drop every hypothesis but ``indices``."""
+        idx = np.array(sorted(set(int(i) for i in indices)), dtype=int)
+        self.layouts = [self.layouts[i] for i in idx]
+        self._keys = {layout_key(p): i for i, p in enumerate(self.layouts)}
+        self.C = self.C[idx]
+        for name in ("a", "g", "kappa", "r", "b", "P00", "P01", "P11", "ll", "nis", "cnt", "start"):
+            setattr(self, name, getattr(self, name)[idx])
+
+    def _sync_columns(self) -> None:
+        m = len(self.data.ids)
+        if self.C.shape[1:2] != (m,):
+            C = np.zeros((len(self.layouts), m, 3))
+            C[:, : self.C.shape[1]] = self.C
+            self.C = C
+
+    def _initial(self, start: int, h: int) -> dict[str, np.ndarray]:
+        z = self.data.window(start, start + 1)[0]
+        r0 = float(z[0]) if z.size and math.isfinite(z[0]) else 0.0
+        return {"r": np.full(h, r0), "b": np.zeros(h), "P00": np.full(h, self.R if z.size else 1.0),
+                "P01": np.zeros(h), "P11": np.full(h, self.p_b0), "ll": np.zeros(h),
+                "nis": np.zeros(h), "cnt": np.zeros(h), "start": np.full(h, float(start))}
+
+    # ------------------------------------------------------------------ filtering
+    def _run(self, s: dict[str, np.ndarray], C: np.ndarray, k_from: int, k_to: int) -> None:
+        """Filter samples ``k_from + 1 .. k_to - 1`` (the first one initialised the state)."""
+        if k_to - k_from <= 1:
+            return
+        z, w, q = self.data.window(k_from + 1, k_to)
+        tau = np.einsum("hmj,kmj->kh", C, q)  # (K, H)
+        a, g, kap = s["a"], s["g"], s["kappa"]
+        r, b, P00, P01, P11 = s["r"], s["b"], s["P00"], s["P01"], s["P11"]
+        ll, nis, cnt = s["ll"], s["nis"], s["cnt"]
+        lam, R, qr, qb = self.lam, self.R, self.q_r, self.q_b
+        counts = (k_from + 1 + np.arange(z.shape[0]))[:, None] >= s["start"][None, :] + self.settle
+        for k in range(z.shape[0]):
+            r = a * r + g * (tau[k] + kap * w[k] + b)
+            P00, P01 = a * a * P00 + 2.0 * a * g * P01 + g * g * P11 + qr, a * P01 + g * P11
+            P11 = P11 + qb
+            zk = z[k]
+            if math.isfinite(zk):
+                S = P00 + R
+                nu = zk - r
+                K0, K1 = P00 / S, P01 / S
+                r = r + K0 * nu
+                b = b + K1 * nu
+                P11 = P11 - K1 * P01
+                P00, P01 = P00 - K0 * P00, P01 - K0 * P01
+                e = nu * nu / S
+                ll = lam * ll - 0.5 * (_LOG2PI + np.log(S) + e)
+                c = counts[k]
+                nis = np.where(c, lam * nis + e, nis)
+                cnt = np.where(c, lam * cnt + 1.0, cnt)
+        s.update(r=r, b=b, P00=P00, P01=P01, P11=P11, ll=ll, nis=nis, cnt=cnt)
+
+    def update(self) -> None:
+        """Filter every sample of the data the bank has not seen yet."""
+        if self.data.n <= self.k_next:
+            return
+        self._sync_columns()
+        if self.layouts:
+            s = {n: getattr(self, n) for n in ("a", "g", "kappa", "r", "b", "P00", "P01", "P11",
+                                                "ll", "nis", "cnt", "start")}
+            self._run(s, self.C, self.k_next - 1, self.data.n)
+            for n, v in s.items():
+                setattr(self, n, v)
+        self.k_next = self.data.n
+
+    def state(self, i: int) -> dict[str, float]:
+        """The filter state of hypothesis ``i`` after the last sample it saw."""
+        return {n: float(getattr(self, n)[i]) for n in ("r", "b", "P00", "P01", "P11")}
+
+    # ------------------------------------------------------------------ results
+    def posterior(self) -> np.ndarray:
+        """Posterior probability of each hypothesis (equal priors)."""
+        if not self.layouts:
+            return np.zeros(0)
+        x = self.ll - self.ll.max()
+        p = np.exp(x)
+        return p / p.sum()
+
+    def mean_nis(self) -> np.ndarray:
+        """Mean normalised innovation squared of each hypothesis (1 for the right model)."""
+        return self.nis / np.maximum(self.cnt, 1.0)
+
+    def best(self) -> tuple[int, float]:
+        """(index, posterior) of the most likely hypothesis."""
+        p = self.posterior()
+        i = int(np.argmax(p))
+        return i, float(p[i])
