@@ -103,7 +103,7 @@ def hold_pose(pose: Any) -> Reference:
 
 def discover(sc: Any, timeout: float = 30.0, track: bool = False) -> dict[str, Any]:
     """The identification manoeuvre: the scenario's platform (the simulator's truth) holds
-    its start pose (``track``: follows the path) while the supervisor identifies the layout
+    where it starts (the antenna's position and the heading; ``track``: follows the path) while the supervisor identifies the layout
     from motion; stops at the first layout found or after ``timeout`` seconds.
 
     Returns
@@ -123,9 +123,15 @@ def discover(sc: Any, timeout: float = 30.0, track: bool = False) -> dict[str, A
         sc = replace(sc, discovery=_default_discovery())
     platform = sc.build_platform()
     path = sc.build_reference()
-    reference = path if track else hold_pose(path.start_pose)
-    sup = build_supervisor(sc, platform, reference, start="motion")
     x0 = np.concatenate([path.start_pose + np.asarray(sc.initial.offset), np.zeros(3)])
+    antenna = antenna_of(sc, platform)
+    if track:
+        reference = path
+    else:  # "stay where you are": the point the controller tracks until it knows more
+        o = platform.hull_offsets[platform.index_of(antenna)]
+        c, s_ = np.cos(x0[2]), np.sin(x0[2])
+        reference = hold_pose([x0[0] + c * o[0] - s_ * o[1], x0[1] + s_ * o[0] + c * o[1], x0[2]])
+    sup = build_supervisor(sc, platform, reference, start="motion")
     d = sc.disturbance
     plant = Plant(platform, x0, dt=sc.plant.dt, current=d.current, thruster_lag=d.thruster_lag,
                   reverse_efficiency=d.reverse_efficiency,

@@ -155,11 +155,17 @@ class _Persist:
 
 
 class FromMotion:
-    """Identify the layout of the hulls ``ids`` from the yaw data from now on."""
+    """Identify the layout of the hulls ``ids`` from the yaw data from now on.
+
+    ``may_leave``: some of them may have left (a layout that stopped fitting), so layouts
+    without one of them (but with every id in ``keep``) are candidates too.
+    """
 
     def __init__(self, data: YawData, ids: Sequence[int], hull: object, dt: float,
-                 options: DiscoveryOptions, t0: float):
+                 options: DiscoveryOptions, t0: float, may_leave: bool = False,
+                 keep: Sequence[int] = ()):
         self.data, self.opt, self.dt, self.t0 = data, options, float(dt), float(t0)
+        self.may_leave, self.keep = bool(may_leave), tuple(keep)
         self.ids = sorted(int(h) for h in ids)
         self.hull = hull
         self.k0 = data.n  # the first sample this identification uses
@@ -205,7 +211,10 @@ class FromMotion:
                 if len(self.bank):
                     post = self.bank.posterior()
                     top = [self.bank.layouts[i] for i in np.argsort(-post)[:3]]
-                self.bank.add(propose(est, self.ids, self.hull, top), k_from=self.k0)  # type: ignore[arg-type]
+                cands = propose(est, self.ids, self.hull, top)  # type: ignore[arg-type]
+                if self.may_leave:  # the echoing hulls need not all be attached
+                    cands += [q for p in top for _, q in unlatch_candidates(p, self.keep)]
+                self.bank.add(cands, k_from=self.k0)
         if not len(self.bank):
             return None
         i, pb = self._closure()
@@ -356,14 +365,17 @@ class Watch:
         return None
 
     def _confirm(self, t: float, j: int) -> Finding | None:
-        """Re-score every hypothesis on the data since hull ``j``'s CUSUM left zero."""
-        k_from = int(self.reset_k[j])
-        bank = self.opt.bank(self.data, self.dt, settle=1)
-        bank.add([self.belief] + [p for _, p in self.leaving], k_from=k_from)
-        i, pb = bank.best()
-        if not (i == j + 1 and pb >= self.opt.confidence and _fits(bank, i)):
-            return None
-        hid, lay = self.leaving[j]
-        since = float(self.data.t[k_from - self.data.k0]) if k_from >= self.data.k0 else self.t0
-        return Finding("unlatched", lay, pb, t, since, hull=hid,
-                       alternatives=_alternatives(bank, i))
+        """Re-score every hypothesis on the data since the change: the CUSUM of hull
+        ``j`` left zero at most a sample or two before it (the sample the hull left in
+        is still the old platform's), so the first start that passes is taken."""
+        k_now = self.data.n - 1
+        for k_from in range(int(self.reset_k[j]), min(int(self.reset_k[j]) + 3, k_now - 3) + 1):
+            bank = self.opt.bank(self.data, self.dt, settle=1)
+            bank.add([self.belief] + [p for _, p in self.leaving], k_from=k_from)
+            i, pb = bank.best()
+            if i == j + 1 and pb >= self.opt.confidence and _fits(bank, i):
+                hid, lay = self.leaving[j]
+                since = float(self.data.t[k_from - self.data.k0]) if k_from >= self.data.k0 else self.t0
+                return Finding("unlatched", lay, pb, t, since, hull=hid,
+                               alternatives=_alternatives(bank, i))
+        return None

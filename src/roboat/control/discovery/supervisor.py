@@ -207,9 +207,11 @@ class LayoutSupervisor:
         return getattr(self.inner, name)
 
     # ------------------------------------------------------------------ phases
-    def _begin_identify(self, t: float, ids: Sequence[int], reason: str) -> None:
+    def _begin_identify(self, t: float, ids: Sequence[int], reason: str,
+                        may_leave: bool = False) -> None:
         self.phase = "identify"
-        self._task = FromMotion(self.data, ids, self.hull, self.dt, self.opt, t)
+        self._task = FromMotion(self.data, ids, self.hull, self.dt, self.opt, t,
+                                may_leave=may_leave, keep=[self.antenna])
         if hasattr(self.inner, "allocator"):
             a = self.inner.allocator
             self.inner.allocator = Allocator(_agnostic_B(self.belief), a.f_min, a.f_max)
@@ -332,11 +334,14 @@ class LayoutSupervisor:
             return
         if found == "misfit":
             self._note(t, "misfit", "the believed layout no longer explains the yaw response")
-            self._begin_identify(t, self.belief.hull_ids, reason="layout stopped fitting")
+            self._begin_identify(t, self.belief.hull_ids, reason="layout stopped fitting",
+                                 may_leave=True)
             return
         assert isinstance(found, Finding)
         if found.kind == "unlatched" and found.hull is not None:
             self._detached.add(found.hull)
+        if isinstance(task, FromMotion):  # hulls that echo but are not in the layout left
+            self._detached |= set(task.ids) - set(found.layout.hull_ids)
         self.findings.append(found)
         alts = [{h: list(c) for h, c in sorted(canonical_cells(p).items())} for p, _ in found.alternatives]
         self._adopt(found.layout, {"kind": found.kind, "confidence": found.confidence,
