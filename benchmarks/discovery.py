@@ -40,6 +40,10 @@ from roboat.model.platform import Platform
 from roboat.study.scenario import simulate
 
 
+OPTIONS: dict[str, Any] = {}
+"""Extra [discovery] settings for every run (``--set key=value``)."""
+
+
 def random_path(rng: np.random.Generator) -> dict[str, Any]:
     """A racetrack or figure eight of random size, speed, direction and heading."""
     speed = float(rng.uniform(0.15, 0.3))
@@ -65,10 +69,12 @@ def identification(n: int, seed: int, horizon: float = 20.0) -> dict[str, Any]:
     truth = random_platform(n, rng)
     sc = {"name": f"id{n}_{seed}", "seed": seed, "duration": horizon + 10.0,
           "platform": {"cells": _cells(truth)}, "path": random_path(rng),
-          "sensors": {"antenna": 0}, "discovery": {"start": "motion"}}
+          "sensors": {"antenna": 0}, "discovery": {"start": "motion", **OPTIONS}}
     t0 = time.perf_counter()
     r = simulate(sc)
     wall = time.perf_counter() - t0
+    if not r.completed:
+        raise RuntimeError(f"identification n={n} seed {seed} failed: {r.meta.get('error')}")
     reports = [e for e in r.meta["discovery"]["log"] if e["kind"] == "identified"]
     verdicts = [classify(_layout(e["cells"]), truth) for e in reports]
     first = next((k for k, e in enumerate(reports) if e["t"] <= horizon + 1e-9), None)
@@ -88,7 +94,7 @@ def event_pair(kind: str, seed: int) -> dict[str, Any] | None:
     truth = random_platform(n, rng)
     te = float(np.round(rng.uniform(25.0, 70.0), 1))
     base = {"seed": seed, "platform": {"cells": _cells(truth)}, "path": random_path(rng),
-            "sensors": {"antenna": 0}, "discovery": {"start": "told"}}
+            "sensors": {"antenna": 0}, "discovery": {"start": "told", **OPTIONS}}
     t_event = te
     if kind == "unlatch":
         cand = unlatch_candidates(truth, keep=[0])
@@ -112,6 +118,8 @@ def event_pair(kind: str, seed: int) -> dict[str, Any] | None:
     out: dict[str, Any] = {"kind": kind, "n": n, "seed": seed, "t_event": t_event}
     for label, ev in (("told", told), ("unannounced", unk)):
         r = simulate({**base, "name": f"{kind}{seed}_{label}", "duration": dur, "events": ev})
+        if not r.completed:
+            raise RuntimeError(f"{kind} seed {seed} ({label}) failed: {r.meta.get('error')}")
         w = (r.t >= t_event - 1e-9) & (r.t < t_event + 20.0)
         out[f"mean_{label}"] = float(np.mean(r.error[w]))
         out[f"peak_{label}"] = float(np.max(r.error[w]))
@@ -146,7 +154,7 @@ def nominal(seed: int) -> dict[str, Any]:
             "duration": 90.0}
     plain = simulate({**base, "name": "plain"})
     sup = simulate({**base, "name": "supervised", "sensors": {"antenna": 0},
-                    "discovery": {"start": "told"}})
+                    "discovery": {"start": "told", **OPTIONS}})
     events = [e["kind"] for e in sup.meta["discovery"]["log"]]
     tail = plain.t >= 20.0
     return {"n": truth.n_hulls, "seed": seed, "plain": float(np.mean(plain.error[tail])),
@@ -165,7 +173,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--event-seeds", type=int, default=40, help="runs per event kind")
     ap.add_argument("--only", choices=("ident", "events", "nominal"), default=None)
     ap.add_argument("--json", default=None, help="write every row to this file")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a [discovery] setting for every run, e.g. --set watch=0.1")
+    ap.add_argument("--kinds", default="latch,unlatch,failed", help="event kinds to run")
     a = ap.parse_args(argv)
+    for item in a.set:
+        k, _, v = item.partition("=")
+        OPTIONS[k.strip()] = json.loads(v)
     if "-" in a.sizes:
         lo, hi = (int(v) for v in a.sizes.split("-"))
         sizes = list(range(lo, hi + 1))
@@ -195,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{'event':>8} {'runs':>4} {'det med':>7} {'det max':>7} {'<=3s':>5} {'wrong':>5} "
               f"{'mean told':>9} {'mean unk':>8} {'ratio med':>9} {'ok mean':>7} "
               f"{'peak told':>9} {'peak unk':>8} {'ok peak':>7}")
-        for kind in ("latch", "unlatch", "failed"):
+        for kind in a.kinds.split(","):
             rs = [r for r in (event_pair(kind, s) for s in range(a.event_seeds)) if r is not None]
             rows["events"] += rs
             td = np.array([math.inf if r["t_detect"] is None else r["t_detect"] for r in rs])

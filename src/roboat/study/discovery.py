@@ -68,6 +68,11 @@ def check_discovery(sc: Any) -> None:
             _reports_layout(sc, platform, antenna)
         except LatchReportError as exc:
             raise ScenarioError(f"{sc.source}: discovery.reports: {exc}") from None
+    if sc.discovery is not None:
+        try:
+            options_of(sc)
+        except ValueError as exc:
+            raise ScenarioError(f"{sc.source}: {exc}") from None
     if sc.discovery is not None and sc.controller.kind != "lbnmpc":
         raise ScenarioError(f"{sc.source}: [discovery] needs controller.kind = \"lbnmpc\" "
                             f"(got \"{sc.controller.kind}\")")
@@ -76,8 +81,7 @@ def check_discovery(sc: Any) -> None:
 def options_of(sc: Any) -> DiscoveryOptions:
     """The :class:`DiscoveryOptions` of a scenario's ``[discovery]`` table and sensors."""
     d = asdict(sc.discovery)
-    keep = {k: d[k] for k in ("excitation", "latch_excitation", "watch", "hold", "confidence",
-                              "persist", "min_time")}
+    keep = {k: v for k, v in d.items() if k not in ("start", "reports") and v is not None}
     return DiscoveryOptions(yaw_rate_std=max(sc.sensors.yaw_rate_std, 1e-4), **keep)
 
 

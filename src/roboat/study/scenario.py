@@ -91,8 +91,11 @@ is unknown (the message lists the keys of the kind).
     #                          hull's latches sense, sides bow | stern | port | starboard ->
     #                          hull id (default: what the simulated latches sense)
     # excitation = 15.0      # N RMS per thruster while the layout is unknown, in [0, 35]
-    # latch_excitation = 20.0  # N peak per thruster locating a hull that latched unannounced
-    # watch = 6.0            # N RMS null-space probe while the layout is believed (0: off)
+    # latch_excitation = 0.15  # rad/s^2 by which the excitation locating a hull that latched
+    #                          unannounced makes the candidate cells' yaw differ, in [0, 5]
+    # watch = 0.2            # rad/s^2 a null-space probe would leave uncancelled if a hull
+    #                          left (moves nothing while the layout is right; 0: off), [0, 5]
+    # max_force = 20.0       # N, the most any excitation asks of one thruster, in [0, 35]
     # hold = 2               # samples each excitation value is held, integer >= 1
     # confidence = 0.999     # posterior at which a layout is reported, in (0.5, 1)
     # persist = 5            # samples a layout must stay above it, integer >= 1
@@ -310,14 +313,16 @@ class DiscoveryConfig:
         lambda v: isinstance(v, list) and bool(v) and all(isinstance(r, dict) for r in v),
         "a non-empty list of tables {hull = id, bow | stern | port | starboard = id}",
         lambda v: tuple(dict(r) for r in v)))
-    excitation: float = _f(15.0, _num(ge=0, le=35))
-    latch_excitation: float = _f(20.0, _num(ge=0, le=35))
-    watch: float = _f(6.0, _num(ge=0, le=35))
-    hold: int = _f(2, _int(1))
-    confidence: float = _f(0.999, _check(lambda v: _isnum(v) and 0.5 < v < 1,
-                                         "a number in (0.5, 1)", float))
-    persist: int = _f(5, _int(1))
-    min_time: float = _f(2.0, _num(ge=0))
+    # the settings of roboat.control.discovery.DiscoveryOptions (None: its default),
+    # checked there (study.discovery.check_discovery)
+    excitation: float | None = _f(None, _any)
+    latch_excitation: float | None = _f(None, _any)
+    watch: float | None = _f(None, _any)
+    max_force: float | None = _f(None, _any)
+    hold: int | None = _f(None, _any)
+    confidence: float | None = _f(None, _any)
+    persist: int | None = _f(None, _any)
+    min_time: float | None = _f(None, _any)
 
 
 @dataclass(frozen=True)

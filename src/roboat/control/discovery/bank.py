@@ -17,7 +17,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ...model.platform import Platform
-from .yaw import YawData, layout_coefficients, yaw_physics
+from .yaw import YawData, layout_coefficients, munk_regressor, yaw_physics
 
 __all__ = ["HypothesisBank", "layout_key"]
 
@@ -69,6 +69,7 @@ class HypothesisBank:
         self._keys: dict[tuple, int] = {}
         self._ncol = 0
         self.C = np.zeros((0, 0, 3))
+        self.oa = np.zeros((0, 2))  # each layout's antenna offset from its centre of mass
         for name in ("a", "g", "kappa", "r", "b", "P00", "P01", "P11", "ll", "nis", "cnt", "start"):
             setattr(self, name, np.zeros(0))
         self.k_next = data.n  # the next sample index the filters have not seen
@@ -112,9 +113,13 @@ class HypothesisBank:
                 for name in ("r", "b", "P00", "P01", "P11"):
                     init[name] = np.full(h, float(state[name]))
             sub = {**cols, **init}
-            self._run(sub, C, start, self.k_next)
+            a = self.data.antenna
+            oa = np.array([p.hull_offsets[p.index_of(a)] if a in p.hull_ids else (0.0, 0.0)
+                           for p in fresh]).reshape(h, 2)
+            self._run(sub, C, oa, start, self.k_next)
             self.layouts.extend(fresh)
             self.C = np.concatenate([self.C, C], axis=0) if self.C.size else C
+            self.oa = np.concatenate([self.oa, oa], axis=0)
             for name, v in sub.items():
                 setattr(self, name, np.concatenate([getattr(self, name), v]))
         return [self._keys[layout_key(p)] for p in layouts]
@@ -125,6 +130,7 @@ class HypothesisBank:
         self.layouts = [self.layouts[i] for i in idx]
         self._keys = {layout_key(p): i for i, p in enumerate(self.layouts)}
         self.C = self.C[idx]
+        self.oa = self.oa[idx]
         for name in ("a", "g", "kappa", "r", "b", "P00", "P01", "P11", "ll", "nis", "cnt", "start"):
             setattr(self, name, getattr(self, name)[idx])
 
@@ -143,18 +149,26 @@ class HypothesisBank:
                 "nis": np.zeros(h), "cnt": np.zeros(h), "start": np.full(h, float(start))}
 
     # ------------------------------------------------------------------ filtering
-    def _run(self, s: dict[str, np.ndarray], C: np.ndarray, k_from: int, k_to: int) -> None:
+    def _run(self, s: dict[str, np.ndarray], C: np.ndarray, oa: np.ndarray, k_from: int,
+             k_to: int) -> None:
         """Filter samples ``k_from + 1 .. k_to - 1`` (the first one initialised the state)."""
         if k_to - k_from <= 1:
             return
-        z, w, q = self.data.window(k_from + 1, k_to)
+        z, motion, q = self.data.window(k_from + 1, k_to)
         tau = np.einsum("hmj,kmj->kh", C, q)  # (K, H)
+        w = munk_regressor(motion, oa)  # (K, H)
         a, g, kap = s["a"], s["g"], s["kappa"]
         r, b, P00, P01, P11 = s["r"], s["b"], s["P00"], s["P01"], s["P11"]
         ll, nis, cnt = s["ll"], s["nis"], s["cnt"]
         lam, R, qr, qb = self.lam, self.R, self.q_r, self.q_b
-        counts = (k_from + 1 + np.arange(z.shape[0]))[:, None] >= s["start"][None, :] + self.settle
+        k_abs = (k_from + 1 + np.arange(z.shape[0]))[:, None]
+        counts = k_abs >= s["start"][None, :] + self.settle
+        late = bool(np.any(s["start"] > k_from))  # some filters start inside the window
+        act = k_abs > s["start"][None, :]
         for k in range(z.shape[0]):
+            if late:  # filters not started yet keep their initial state
+                keep = ~act[k]
+                old = (r, b, P00, P01, P11, ll, nis, cnt)
             r = a * r + g * (tau[k] + kap * w[k] + b)
             P00, P01 = a * a * P00 + 2.0 * a * g * P01 + g * g * P11 + qr, a * P01 + g * P11
             P11 = P11 + qb
@@ -172,6 +186,9 @@ class HypothesisBank:
                 c = counts[k]
                 nis = np.where(c, lam * nis + e, nis)
                 cnt = np.where(c, lam * cnt + 1.0, cnt)
+            if late:
+                r, b, P00, P01, P11, ll, nis, cnt = (np.where(keep, o, v) for o, v in zip(
+                    old, (r, b, P00, P01, P11, ll, nis, cnt)))
         s.update(r=r, b=b, P00=P00, P01=P01, P11=P11, ll=ll, nis=nis, cnt=cnt)
 
     def update(self) -> None:
@@ -182,10 +199,37 @@ class HypothesisBank:
         if self.layouts:
             s = {n: getattr(self, n) for n in ("a", "g", "kappa", "r", "b", "P00", "P01", "P11",
                                                 "ll", "nis", "cnt", "start")}
-            self._run(s, self.C, self.k_next - 1, self.data.n)
+            self._run(s, self.C, self.oa, self.k_next - 1, self.data.n)
             for n, v in s.items():
                 setattr(self, n, v)
         self.k_next = self.data.n
+
+    def scores_from(self, layouts: Sequence[Platform], starts: Sequence[int],
+                    states: Sequence[dict[str, float]]) -> dict[str, np.ndarray]:
+        """Log-likelihood, NIS sum and count of every layout filtered from each start
+        (sample index, with that start's filter state) to now: arrays (starts, layouts).
+        The bank itself is not changed."""
+        L, S = len(layouts), len(starts)
+        if not L or not S:
+            z = np.zeros((S, L))
+            return {"ll": z, "nis": z, "cnt": z}
+        for p in layouts:
+            for h in p.hull_ids:
+                self.data.column(h)
+        C1 = np.stack([layout_coefficients(p, self.data.ids) for p in layouts])
+        phys = np.array([yaw_physics(p, self.dt) for p in layouts]).reshape(L, 3)
+        a_ = self.data.antenna
+        oa1 = np.array([p.hull_offsets[p.index_of(a_)] if a_ in p.hull_ids else (0.0, 0.0)
+                        for p in layouts]).reshape(L, 2)
+        tile = lambda v: np.tile(v, (S,) + (1,) * (v.ndim - 1))  # noqa: E731
+        sub = {"a": tile(phys[:, 0]), "g": tile(phys[:, 1]), "kappa": tile(phys[:, 2]),
+               "start": np.repeat(np.asarray(starts, dtype=float), L)}
+        for name in ("r", "b", "P00", "P01", "P11"):
+            sub[name] = np.repeat([float(st[name]) for st in states], L)
+        for name in ("ll", "nis", "cnt"):
+            sub[name] = np.zeros(S * L)
+        self._run(sub, tile(C1), tile(oa1), int(min(starts)), self.data.n)
+        return {n: sub[n].reshape(S, L) for n in ("ll", "nis", "cnt")}
 
     def state(self, i: int) -> dict[str, float]:
         """The filter state of hypothesis ``i`` after the last sample it saw."""

@@ -46,13 +46,18 @@ class DiscoveryOptions:
     excitation : float
         RMS force (N) per thruster of the excitation while the layout is unknown.
     latch_excitation : float
-        Peak force (N) per thruster of the excitation that tells apart the cells where a
-        hull that latched unannounced may be, until it is found.
+        Yaw acceleration (rad/s^2, RMS over the likeliest candidates) by which the
+        excitation that locates a hull that latched unannounced makes the candidates'
+        predictions differ, until it is found.
     watch : float
-        RMS force (N) per thruster of the null-space probe while the layout is believed
-        (0: off). It moves nothing while the layout is right; without it a hull that
-        leaves during steady motion changes nothing measurable (every hull pushes its
-        own drag) until the path turns.
+        Yaw acceleration (rad/s^2, RMS over the hulls that can leave) that the null-space
+        probe would leave uncancelled if a hull left, while the layout is believed (0: no
+        probe). It moves nothing while the layout is right; without it a hull that leaves
+        during steady motion changes nothing measurable (every hull pushes its own drag)
+        until the path turns.
+    max_force : float
+        Largest force (N) any excitation or probe asks of one thruster (on top of what
+        the controller asks, within the thruster's limit).
     hold : int
         Samples each excitation value is held.
     confidence : float
@@ -61,6 +66,9 @@ class DiscoveryOptions:
         Consecutive samples the same layout must stay above ``confidence`` and fit.
     min_time : float
         Seconds of data before a layout is reported from motion.
+    hedge : bool
+        While a change is being confirmed, let the controller track the expected centre
+        of mass (told as the believed layout moved there) rather than the old one.
     yaw_rate_std : float
         Yaw-rate measurement sigma (rad/s) the models assume (the sensor's).
     model_std : float
@@ -68,18 +76,22 @@ class DiscoveryOptions:
     """
 
     excitation: float = 15.0
-    latch_excitation: float = 20.0
-    watch: float = 6.0
+    latch_excitation: float = 0.15
+    watch: float = 0.2
+    max_force: float = 20.0
     hold: int = 2
     confidence: float = 0.999
     persist: int = 5
     min_time: float = 2.0
+    hedge: bool = True
     yaw_rate_std: float = 0.01
     model_std: float = 0.002
 
     def __post_init__(self) -> None:
-        for name in ("excitation", "latch_excitation", "watch"):
+        for name in ("excitation", "max_force"):
             _number(name, getattr(self, name), 0.0, 35.0)
+        for name in ("latch_excitation", "watch"):
+            _number(name, getattr(self, name), 0.0, 5.0)
         _number("confidence", self.confidence, 0.5, 1.0 - 1e-12, lo_open=True)
         _number("min_time", self.min_time, 0.0)
         _number("yaw_rate_std", self.yaw_rate_std, 0.0, lo_open=True)
@@ -116,12 +128,17 @@ class Finding:
                 f"cells {hm}")
 
 
-def _fits(bank: HypothesisBank, i: int) -> bool:
-    """The NIS of hypothesis ``i`` is what the right model gives (2 sigma of chi^2 + 0.1)."""
-    K = float(bank.cnt[i])
-    if K < 3:
-        return False
-    return float(bank.mean_nis()[i]) < 1.0 + 2.0 * math.sqrt(2.0 / K) + 0.1
+def _nis_ok(nis: float, K: float, sigmas: float) -> bool:
+    """A mean NIS over ``K`` samples that the right model gives: below 1 + ``sigmas``
+    standard deviations of chi^2_K / K, + 0.1 for what the model misses."""
+    return K >= 3 and nis < 1.0 + sigmas * math.sqrt(2.0 / K) + 0.1
+
+
+def _fits(bank: HypothesisBank, i: int, sigmas: float = 2.0) -> bool:
+    """The NIS of hypothesis ``i`` is what the right model gives (see :func:`_nis_ok`).
+    A layout found from motion among many candidates must pass 2 sigma; a change
+    among the few a platform can undergo, 3.5 (they are the whole hypothesis set)."""
+    return _nis_ok(float(bank.mean_nis()[i]), float(bank.cnt[i]), sigmas)
 
 
 def _alternatives(bank: HypothesisBank, i: int) -> list[tuple[Platform, float]]:
@@ -200,7 +217,7 @@ class FromMotion:
         if k < self.k0:
             return None
         z, w, q = self.data.window(k, k + 1)
-        self.ls.update(q[0][self.cols], float(w[0]), float(z[0]))
+        self.ls.update(q[0][self.cols], float(w[0, 0] * w[0, 1]), float(z[0]))
         self.bank.update()
         self._since_propose += 1
         if self._since_propose >= 5 and len(self.ids) > 1:
@@ -255,21 +272,32 @@ class NewHulls:
                     out[:, j] += w * c
         return out / max(float(p[p >= 1e-4].sum()), 1e-12)
 
-    def directions(self, names: Sequence[str], top: int = 3) -> np.ndarray:
-        """Force patterns (columns, over ``names``) that best tell the most likely
-        candidates apart: their yaw rows' differences from the posterior mean."""
+    def expected_cm(self) -> np.ndarray:
+        """Posterior-mean centre of mass (frame of the believed layout)."""
+        p = self.bank.posterior()
+        return np.sum(p[:, None] * np.array([lay.cm for lay in self.bank.layouts]), axis=0)
+
+    def directions(self, names: Sequence[str], top: int = 3) -> tuple[np.ndarray, np.ndarray]:
+        """``(U, S)`` over the thruster ``names``: force patterns (columns of U) that best
+        tell the most likely candidates apart (their yaw rows' differences from the
+        posterior mean), and ``S`` (one column per candidate) mapping forces to the yaw
+        acceleration (rad/s^2) by which that candidate's prediction differs."""
         p = self.bank.posterior()
         mean = self.mean_B(names)[2]
-        out = []
+        U, S = [], []
         for i in np.argsort(-p)[:top]:
-            col = dict(zip(self.bank.layouts[i].thruster_names, self.bank.layouts[i].B[2]))
-            out.append(np.array([col.get(n, 0.0) for n in names]) - mean)
-        return np.array(out).T.reshape(len(names), len(out))
+            lay = self.bank.layouts[i]
+            col = dict(zip(lay.thruster_names, lay.B[2]))
+            d = np.array([col.get(n, 0.0) for n in names]) - mean
+            U.append(d)
+            S.append(d / float(lay.mass_matrix[2, 2]))
+        k = len(U)
+        return np.array(U).T.reshape(len(names), k), np.array(S).T.reshape(len(names), k)
 
     def update(self, t: float) -> Finding | None:
         self.bank.update()
         i, pb = self.bank.best()
-        ok = pb >= self.opt.confidence and _fits(self.bank, i)
+        ok = pb >= self.opt.confidence and _fits(self.bank, i, 3.5)
         n = self._persist(layout_key(self.bank.layouts[i]) if ok else None)
         if n < 2:
             return None
@@ -279,7 +307,13 @@ class NewHulls:
 
 
 class Watch:
-    """Check a believed layout: has a hull left (CUSUM per hull), does it still fit?
+    """Check a believed layout: has a hull left, does the layout still fit?
+
+    A departure is a change at an unknown time: for every start in the last
+    ``window`` seconds, every "hull h left" model and the believed one are filtered from
+    the believed layout's own filter state at that start (so the unmodelled moment is
+    known there and cannot soak up the change), and the generalised likelihood ratio of
+    the best start decides (Willsky and Jones' GLR test).
 
     Parameters
     ----------
@@ -289,72 +323,81 @@ class Watch:
     """
 
     def __init__(self, data: YawData, belief: Platform, keep: Sequence[int], dt: float,
-                 options: DiscoveryOptions, t0: float, misfit_window: float = 6.0):
+                 options: DiscoveryOptions, t0: float, misfit_window: float = 6.0,
+                 window: float = 3.0, k_from: int | None = None):
         self.data, self.opt, self.dt, self.t0 = data, options, float(dt), float(t0)
         self.belief = belief
         self.leaving = unlatch_candidates(belief, keep)
-        self.bank = options.bank(data, dt, forget=misfit_window)
-        self.bank.add([belief] + [p for _, p in self.leaving], k_from=data.n - 1 if data.n else 0)
-        self.cusum = np.zeros(len(self.leaving))
-        self.reset_k = np.full(len(self.leaving), data.n - 1 if data.n else 0)
-        self._ll_prev = self.bank.ll.copy()
+        self.bank = options.bank(data, dt, forget=misfit_window, settle=1)
+        # the first sample whose yaw rate starts the filter (the next sample for a told
+        # change: the one being taken holds the thrust of the old platform)
+        self._k_from = max(data.n - 1, 0) if k_from is None else int(k_from)
+        self.window = max(3, int(round(window / dt)))
+        self.score = np.zeros(len(self.leaving))  # GLR of each departure
         self._misfit = 0
-        self._persist = _Persist()
         self.lam = self.bank.lam
+        self._states: dict[int, dict[str, float]] = {}  # the believed layout's filter by sample
+        self._k_first = self._k_from + 1  # the first sample this watch filters
 
-    def directions(self, names: Sequence[str], top: int = 4) -> np.ndarray:
-        """Null-space force patterns (columns over ``names``) that make the departure of
-        any hull most visible: the leading eigenvectors of ``Σ_h a_h a_h'`` on the null
-        space of ``B``, where ``a_h · f`` is the yaw moment hull h's share of ``f`` would
-        stop cancelling about the centre of mass of the hulls that stay."""
+    def directions(self, names: Sequence[str], top: int = 4) -> tuple[np.ndarray, np.ndarray]:
+        """``(U, S)`` over the thruster ``names``: null-space force patterns (columns of
+        U) that make the departure of any hull most visible, and ``S`` (one column per
+        hull that can leave) mapping forces to the yaw acceleration (rad/s^2) hull h's
+        share would leave uncancelled on the hulls that stay: ``a_h / I_{-h}`` with
+        ``a_h · f`` its moment about their centre of mass. U are the leading singular
+        vectors of S's null-space part."""
         if not self.leaving:
-            return np.zeros((len(names), 0))
+            return np.zeros((len(names), 0)), np.zeros((len(names), 0))
         pos = {n: i for i, n in enumerate(names)}
         hull = self.belief.hull
         arm_p, dirs = hull.thruster_positions, hull.thruster_directions
-        A = np.zeros((len(names), len(self.leaving)))
+        S = np.zeros((len(names), len(self.leaving)))
         for j, (hid, rest) in enumerate(self.leaving):
             k = self.belief.index_of(hid)
             centre = self.belief.hull_centres[k] - rest.cm
+            inertia = float(rest.mass_matrix[2, 2])
             for t in range(hull.n_thrusters):
                 i = pos.get(f"h{hid}_f{t + 1}")
                 if i is not None:
                     px, py = centre + arm_p[t]
-                    A[i, j] = px * dirs[t, 1] - py * dirs[t, 0]
+                    S[i, j] = (px * dirs[t, 1] - py * dirs[t, 0]) / inertia
         col = dict(zip(self.belief.thruster_names, self.belief.B.T))
         B = np.array([col.get(n, np.zeros(3)) for n in names]).T
         Q, _ = np.linalg.qr(B.T)  # range of B' (full rank 3 on a real platform)
-        An = A - Q @ (Q.T @ A)  # each column's null-space part
-        U, sv, _ = np.linalg.svd(An, full_matrices=False)
+        Sn = S - Q @ (Q.T @ S)  # each column's null-space part
+        U, sv, _ = np.linalg.svd(Sn, full_matrices=False)
         k = int(min(top, int(np.sum(sv > 1e-9 * max(sv.max(), 1e-12)))))
-        return U[:, :k]
+        return U[:, :k], S
 
-    def state(self) -> dict[str, float]:
+    def state(self) -> dict[str, float] | None:
         """The believed layout's filter state (to start the next question from)."""
-        return self.bank.state(0)
+        return self.bank.state(0) if len(self.bank) else None
+
+    def expected_cm(self, prior: float = 0.01) -> np.ndarray:
+        """Centre of mass expected from the departures' GLRs (each with prior odds
+        ``prior`` against no change), in the believed layout's frame."""
+        cm = np.array(self.belief.cm)
+        if not self.leaving:
+            return cm
+        odds = prior * np.exp(np.minimum(self.score, 50.0))
+        p = odds / (1.0 + odds.sum())
+        return cm + np.sum(p[:, None] * (np.array([q.cm for _, q in self.leaving]) - cm), axis=0)
 
     def update(self, t: float) -> Finding | str | None:
         """A :class:`Finding` for a hull that left, ``"misfit"`` if the layout explains
         the data no more and no departure does, else None."""
-        self.bank.update()
-        ll = self.bank.ll
-        inc = ll - self.lam * self._ll_prev  # this sample's log-likelihood per hypothesis
-        self._ll_prev = ll.copy()
         k = self.data.n - 1
+        if not len(self.bank):
+            if k < self._k_from:
+                return None
+            self.bank.add([self.belief], k_from=self._k_from)
+        self.bank.update()
+        self._states[k] = self.bank.state(0)
+        self._states.pop(k - self.window - 2, None)
         if self.leaving:
-            step = inc[1:] - inc[0]
-            self.cusum += step
-            low = self.cusum <= 0.0
-            self.cusum[low] = 0.0
-            self.reset_k[low] = k
-            j = int(np.argmax(self.cusum))
-            logit = math.log(self.opt.confidence / (1.0 - self.opt.confidence))
-            if self.cusum[j] >= logit:
-                found = self._confirm(t, j)
-                if found is not None:
-                    return found
-            else:
-                self._persist(None)
+            found = self._departure(t, k)
+            if found is not None:
+                return found
         # misfit: the believed layout's recent innovations are too large
         K = 1.0 / max(1.0 - self.lam, 1e-9)
         nis = float(self.bank.mean_nis()[0]) if self.bank.cnt[0] >= 0.5 * K else 1.0
@@ -364,18 +407,29 @@ class Watch:
             return "misfit"
         return None
 
-    def _confirm(self, t: float, j: int) -> Finding | None:
-        """Re-score every hypothesis on the data since the change: the CUSUM of hull
-        ``j`` left zero at most a sample or two before it (the sample the hull left in
-        is still the old platform's), so the first start that passes is taken."""
-        k_now = self.data.n - 1
-        for k_from in range(int(self.reset_k[j]), min(int(self.reset_k[j]) + 3, k_now - 3) + 1):
-            bank = self.opt.bank(self.data, self.dt, settle=1)
-            bank.add([self.belief] + [p for _, p in self.leaving], k_from=k_from)
-            i, pb = bank.best()
-            if i == j + 1 and pb >= self.opt.confidence and _fits(bank, i):
-                hid, lay = self.leaving[j]
-                since = float(self.data.t[k_from - self.data.k0]) if k_from >= self.data.k0 else self.t0
-                return Finding("unlatched", lay, pb, t, since, hull=hid,
-                               alternatives=_alternatives(bank, i))
-        return None
+    def _departure(self, t: float, k: int) -> Finding | None:
+        starts = [s for s in range(max(k - self.window, self._k_first), k - 2) if s in self._states]
+        if not starts:
+            return None
+        layouts = [self.belief] + [p for _, p in self.leaving]
+        sc = self.bank.scores_from(layouts, starts, [self._states[s] for s in starts])
+        llr = sc["ll"][:, 1:] - sc["ll"][:, :1]  # (starts, departures)
+        best = np.argmax(llr, axis=0)
+        self.score = llr[best, np.arange(llr.shape[1])]
+        j = int(np.argmax(self.score))
+        if self.score[j] < math.log(self.opt.confidence / (1.0 - self.opt.confidence)):
+            return None
+        row = int(best[j])
+        ll = sc["ll"][row]
+        post = np.exp(ll - ll.max())
+        post /= post.sum()
+        K = float(sc["cnt"][row, j + 1])
+        nis = float(sc["nis"][row, j + 1]) / max(K, 1.0)
+        if post[j + 1] < self.opt.confidence or not _nis_ok(nis, K, 3.5):
+            return None
+        hid, lay = self.leaving[j]
+        s0 = starts[row]
+        since = float(self.data.t[s0 - self.data.k0]) if s0 >= self.data.k0 else self.t0
+        alts = [(layouts[i], float(post[i])) for i in np.argsort(-post)
+                if i != j + 1 and (post[i] >= 1e-3 or equivalent(layouts[i], lay))][:8]
+        return Finding("unlatched", lay, float(post[j + 1]), t, since, hull=hid, alternatives=alts)

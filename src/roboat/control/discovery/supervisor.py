@@ -106,7 +106,7 @@ class LayoutSupervisor:
         self.hull = controller.platform.hull
         self.antenna = int(antenna)
         self._rng = np.random.default_rng(seed)
-        self.data = YawData()
+        self.data = YawData(antenna=self.antenna)
         self.log: list[dict[str, Any]] = []
         self.findings: list[Finding] = []
         self._echo: tuple[tuple[str, ...], np.ndarray] | None = None
@@ -117,6 +117,7 @@ class LayoutSupervisor:
         self._exc_g: np.ndarray | None = None
         self._exc_age = 0
         self._t = 0.0
+        self._hedge = np.zeros(2)  # the tracked point's offset from the belief's CM
         self.phase = "confident"
         self._task: Any = None
         if layout is None:
@@ -191,7 +192,7 @@ class LayoutSupervisor:
         gone = set(self.belief.hull_ids) - set(platform.hull_ids)
         self._detached |= gone  # their names may still be in the last echo
         self._detached -= set(platform.hull_ids)
-        self._adopt(platform, {"kind": "told", "confidence": 1.0})
+        self._adopt(platform, {"kind": "told", "confidence": 1.0}, told=True)
 
     def fail_thruster(self, index: int) -> None:
         """Told: thruster ``index`` of :attr:`thruster_names` has failed."""
@@ -217,29 +218,52 @@ class LayoutSupervisor:
             self.inner.allocator = Allocator(_agnostic_B(self.belief), a.f_min, a.f_max)
         self._note(t, "identify", reason)
 
-    def _begin_watch(self, t: float) -> None:
+    def _begin_watch(self, t: float, told: bool = False) -> None:
         self.phase = "confident"
-        self._task = Watch(self.data, self.belief, [self.antenna], self.dt, self.opt, t)
+        self._task = Watch(self.data, self.belief, [self.antenna], self.dt, self.opt, t,
+                           k_from=self.data.n if told else None)
 
     def _note(self, t: float, kind: str, text: str, **extra: Any) -> None:
         self.log.append({"t": float(t), "kind": kind, "description": text, **extra})
 
-    def _adopt(self, layout: Platform, why: dict[str, Any]) -> None:
+    def _tell(self, platform: Platform) -> None:
+        """``controller.set_platform(platform)``, then the failed thrusters again."""
+        self.inner.set_platform(platform)
+        names = platform.thruster_names
+        if hasattr(self.inner, "fail_thruster"):
+            for n in sorted(self._failed & set(names)):
+                self.inner.fail_thruster(names.index(n))
+
+    def _adopt(self, layout: Platform, why: dict[str, Any], told: bool = False) -> None:
         """Tell the controller ``layout``, placed with the antenna hull where it was."""
         k = layout.index_of(self.antenna)
         shift = self._ant_frame - (layout.hull_centres[k] - np.array(layout.origin))
         placed = layout.placed(shift)
-        self.inner.set_platform(placed)
-        names = placed.thruster_names
-        if hasattr(self.inner, "fail_thruster"):
-            for n in sorted(self._failed & set(names)):
-                self.inner.fail_thruster(names.index(n))
+        self._tell(placed)
         self.belief = placed
+        self._hedge = np.zeros(2)
         self._o = np.array(placed.hull_offsets[k])
         cells = {h: list(c) for h, c in sorted(canonical_cells(placed).items())}
         self._note(self._t, why.get("kind", "adopt"), why.get("description", f"layout {cells}"),
                    cells=cells, confidence=float(why.get("confidence", 1.0)))
-        self._begin_watch(self._t)
+        self._begin_watch(self._t, told=told)
+
+    def _hedge_cm(self) -> None:
+        """Track the expected centre of mass while a change is being confirmed: the
+        controller is told the believed layout moved there (same B), so it moves its
+        estimate as it will when the change is found."""
+        task = self._task
+        if not isinstance(task, (Watch, NewHulls)):
+            return
+        want = task.expected_cm() - np.array(self.belief.cm)
+        if float(np.hypot(*(want - self._hedge))) < 0.01:
+            return
+        b = self.belief
+        self._tell(Platform(b.cells, hull=b.hull, name=b.name, hull_ids=b.hull_ids,
+                            origin=np.array(b.origin) + want))
+        self._hedge = want
+        k = b.index_of(self.antenna)
+        self._o = np.array(b.hull_offsets[k]) - want
 
     # ------------------------------------------------------------------ one sample
     def step(self, t: float, y: np.ndarray) -> Command:
@@ -249,16 +273,18 @@ class LayoutSupervisor:
         self._t = float(t)
         y = np.asarray(y, dtype=float).reshape(-1)
         last = self._last_cmd
-        u = v = 0.0
+        motion = [0.0, 0.0, 0.0, float(self._o[0]), float(self._o[1])]
         if last is not None and last.x_hat is not None and np.all(np.isfinite(last.x_hat)):
-            u, v = float(last.x_hat[3]), float(last.x_hat[4])
+            motion[:3] = (float(last.x_hat[3]), float(last.x_hat[4]), float(last.x_hat[5]))
         if self._echo is not None:
             names, forces = self._echo
             wr = hull_wrenches(names, forces, self.hull)
             for h in self._detached:
                 wr.pop(h, None)  # gone: its thrust moves only itself
-            self.data.append(t, float(y[3]), wr, u * v)
+            self.data.append(t, float(y[3]), wr, motion)
             self._discover(t, names)
+            if self.opt.hedge:
+                self._hedge_cm()
         y_in = self._to_cm(y, last)
         if self.phase == "confident" and self._echo is not None:
             y_in = np.concatenate([y_in, self._tau_echo()])
@@ -380,11 +406,12 @@ class LayoutSupervisor:
         self._exc_age += 1
         g = np.zeros(len(names))
         g[live] = self._exc_g[sel][live]
+        S = None
         if isinstance(self._task, (NewHulls, Watch)):  # patterns that tell the candidates apart
-            d = self._task.directions(names)
-            if d.shape[1] == 0:
+            U, S = self._task.directions(names)
+            if U.shape[1] == 0:
                 return f
-            g = d @ np.sign(self._exc_g[: d.shape[1]])
+            g = U @ np.sign(self._exc_g[: U.shape[1]])
             g[~live] = 0.0
         Bl = B[:, live]
         v = np.zeros(len(names))
@@ -392,13 +419,16 @@ class LayoutSupervisor:
             v[live] = g[live] - Bl.T @ np.linalg.solve(Bl @ Bl.T, Bl @ g[live])
         except np.linalg.LinAlgError:
             return f
-        if isinstance(self._task, NewHulls):
-            size = float(np.max(np.abs(v)))  # latch_excitation is a peak
+        if S is not None:  # amp is the yaw acceleration the candidates' predictions differ by
+            size = math.sqrt(float(np.mean((S.T @ v) ** 2)))
         else:
             size = math.sqrt(float(np.mean(v[live] ** 2)))
         if size < 1e-12:
             return f
         v *= amp / size
+        peak = float(np.max(np.abs(v)))
+        if peak > self.opt.max_force:
+            v *= self.opt.max_force / peak
         base = f[sel]
         room = np.where(v > 0, 0.98 * lim - base, -0.98 * lim - base)
         with np.errstate(divide="ignore", invalid="ignore"):

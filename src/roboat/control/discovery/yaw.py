@@ -29,7 +29,7 @@ import numpy as np
 from ...model.platform import Platform
 from ...model.vessel import Hull
 
-__all__ = ["YawData", "hull_wrenches", "layout_coefficients", "yaw_physics"]
+__all__ = ["YawData", "hull_wrenches", "layout_coefficients", "munk_regressor", "yaw_physics"]
 
 _NAME = re.compile(r"^h(\d+)_f(\d+)$")
 
@@ -66,6 +66,15 @@ def yaw_physics(p: Platform, dt: float) -> tuple[float, float, float]:
     return a, g, kappa
 
 
+def munk_regressor(w: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """``u v`` at the centre of mass of layouts whose antenna hull sits at ``offsets``
+    (H, 2) from their centre of mass, from the stored motion ``w`` (K, 5): (K, H)."""
+    u, v, r, ox, oy = (w[:, i:i + 1] for i in range(5))
+    dx = ox - offsets[None, :, 0]  # (cm - tracked point) = antenna offset from the point - o_L
+    dy = oy - offsets[None, :, 1]
+    return (u - r * dy) * (v + r * dx)
+
+
 def layout_coefficients(p: Platform, ids: Sequence[int]) -> np.ndarray:
     """``(m, 3)`` coefficients ``[X_h, Y_h, 1]`` over the hull ids ``ids`` (zeros for a
     hull that is not on ``p``): ``τ_r = Σ_h c_h · [F_y, -F_x, m]_h``."""
@@ -84,15 +93,24 @@ class YawData:
 
     Sample ``k`` holds the yaw rate measured at ``t_k`` (``z``, NaN if none), the
     wrenches of the forces applied over ``(t_{k-1}, t_k]`` (``q``, (m, 3) over
-    :attr:`ids`) and the Munk regressor ``w = u v`` over that interval.
+    :attr:`ids`) and the motion over that interval for the Munk moment (``w``: the
+    surge, sway and yaw rate estimated at the point the controller tracks, and that
+    point's offset (x, y) from the antenna hull's centre, body frame): a layout whose
+    centre of mass is elsewhere moves there with ``v + r x (cm - point)``.
+
+    Parameters
+    ----------
+    antenna : int, optional
+        Hull id of the antenna (None: the tracked point is every layout's centre of mass).
     """
 
-    def __init__(self, capacity: int = 4096):
+    def __init__(self, capacity: int = 4096, antenna: int | None = None):
         self.ids: list[int] = []
         self._col: dict[int, int] = {}
         self._cap = int(capacity)
+        self.antenna = antenna
         self.z = np.full(self._cap, np.nan)
-        self.w = np.zeros(self._cap)
+        self.w = np.zeros((self._cap, 5))
         self.t = np.full(self._cap, np.nan)
         self.q = np.zeros((self._cap, 0, 3))
         self.n = 0  # samples stored (a ring buffer would lose the start of a long window)
@@ -111,14 +129,18 @@ class YawData:
         """The column of hull id ``hid`` (added on first use)."""
         return self._ensure(int(hid))
 
-    def append(self, t: float, z: float, wrenches: dict[int, np.ndarray], w: float) -> int:
-        """Store one sample; returns its index."""
+    def append(self, t: float, z: float, wrenches: dict[int, np.ndarray],
+               motion: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0)) -> int:
+        """Store one sample (``motion`` = u, v, r at the tracked point and the antenna's
+        offset from it); returns its index."""
         if self.n - self.k0 >= self._cap:
             self._drop(self._cap // 2)
         k = self.n - self.k0
         for hid, wr in wrenches.items():
-            self.q[k, self._ensure(hid)] = wr
-        self.z[k], self.w[k], self.t[k] = z, w, t
+            i = self._ensure(hid)  # (may widen q: index the new array)
+            self.q[k, i] = wr
+        self.z[k], self.t[k] = z, t
+        self.w[k] = motion
         self.n += 1
         return self.n - 1
 
@@ -133,7 +155,8 @@ class YawData:
         self.k0 += m
 
     def window(self, k_from: int, k_to: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(z, w, q)`` of samples ``k_from .. k_to - 1`` (absolute indices)."""
+        """``(z, w, q)`` of samples ``k_from .. k_to - 1`` (absolute indices); ``w`` is
+        (K, 5) as stored."""
         k_to = self.n if k_to is None else k_to
         a, b = max(k_from, self.k0) - self.k0, k_to - self.k0
         return self.z[a:b], self.w[a:b], self.q[a:b]
