@@ -91,11 +91,11 @@ is unknown (the message lists the keys of the kind).
     #                          hull's latches sense, sides bow | stern | port | starboard ->
     #                          hull id (default: what the simulated latches sense)
     # excitation = 15.0      # N RMS per thruster while the layout is unknown, in [0, 35]
-    # latch_excitation = 0.15  # rad/s^2 by which the excitation locating a hull that latched
+    # latch_excitation = 0.3   # rad/s^2 by which the excitation locating a hull that latched
     #                          unannounced makes the candidate cells' yaw differ, in [0, 5]
     # watch = 0.2            # rad/s^2 a null-space probe would leave uncancelled if a hull
     #                          left (moves nothing while the layout is right; 0: off), [0, 5]
-    # max_force = 20.0       # N, the most any excitation asks of one thruster, in [0, 35]
+    # max_force = 30.0       # N, the most any excitation asks of one thruster, in [0, 35]
     # hold = 2               # samples each excitation value is held, integer >= 1
     # confidence = 0.999     # posterior at which a layout is reported, in (0.5, 1)
     # persist = 5            # samples a layout must stay above it, integer >= 1

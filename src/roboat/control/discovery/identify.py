@@ -76,9 +76,9 @@ class DiscoveryOptions:
     """
 
     excitation: float = 15.0
-    latch_excitation: float = 0.15
+    latch_excitation: float = 0.3
     watch: float = 0.2
-    max_force: float = 20.0
+    max_force: float = 30.0
     hold: int = 2
     confidence: float = 0.999
     persist: int = 5
@@ -278,19 +278,21 @@ class NewHulls:
         return np.sum(p[:, None] * np.array([lay.cm for lay in self.bank.layouts]), axis=0)
 
     def directions(self, names: Sequence[str], top: int = 3) -> tuple[np.ndarray, np.ndarray]:
-        """``(U, S)`` over the thruster ``names``: force patterns (columns of U) that best
-        tell the most likely candidates apart (their yaw rows' differences from the
-        posterior mean), and ``S`` (one column per candidate) mapping forces to the yaw
-        acceleration (rad/s^2) by which that candidate's prediction differs."""
+        """``(U, S)`` over the thruster ``names``: force patterns (columns of U) that tell
+        the most likely candidate from each of the next ones (their yaw rows'
+        differences), and ``S`` mapping forces to the yaw acceleration (rad/s^2) by which
+        those pairs' predictions differ."""
         p = self.bank.posterior()
-        mean = self.mean_B(names)[2]
-        U, S = [], []
-        for i in np.argsort(-p)[:top]:
+        order = np.argsort(-p)[:top + 1]
+        rows = []
+        for i in order:
             lay = self.bank.layouts[i]
             col = dict(zip(lay.thruster_names, lay.B[2]))
-            d = np.array([col.get(n, 0.0) for n in names]) - mean
-            U.append(d)
-            S.append(d / float(lay.mass_matrix[2, 2]))
+            rows.append((np.array([col.get(n, 0.0) for n in names]), float(lay.mass_matrix[2, 2])))
+        # runner-ups weighted by how likely they still are next to the first of them
+        w = p[order[1:]] / max(float(p[order[1]]), 1e-12) if len(order) > 1 else np.zeros(0)
+        U = [wj * (rows[0][0] - r) for wj, (r, _) in zip(w, rows[1:])]
+        S = [(rows[0][0] - r) / (0.5 * (rows[0][1] + inertia)) for r, inertia in rows[1:]]
         k = len(U)
         return np.array(U).T.reshape(len(names), k), np.array(S).T.reshape(len(names), k)
 
