@@ -52,11 +52,14 @@ class HypothesisBank:
         Time constant (s) over which the log-likelihood forgets (``inf``: never).
     settle : int
         Samples after a filter starts before its innovations count in the NIS.
+    nis_window : float
+        Time constant (s) of the recent NIS (:meth:`recent_nis`): a model that fitted
+        badly for a moment (a transient no model has) fits again once it passes.
     """
 
     def __init__(self, data: YawData, dt: float, yaw_rate_std: float = 0.01,
                  model_std: float = 0.002, bias_std: float = 0.05, bias0: float = 2.0,
-                 forget: float = math.inf, settle: int = 5):
+                 forget: float = math.inf, settle: int = 5, nis_window: float = 5.0):
         self.data = data
         self.dt = float(dt)
         self.R = max(float(yaw_rate_std), 1e-4) ** 2
@@ -65,12 +68,13 @@ class HypothesisBank:
         self.p_b0 = float(bias0) ** 2
         self.lam = 0.0 if forget == 0 else math.exp(-self.dt / forget) if math.isfinite(forget) else 1.0
         self.settle = int(settle)
+        self.lam_nis = math.exp(-self.dt / nis_window)
         self.layouts: list[Platform] = []
         self._keys: dict[tuple, int] = {}
         self._ncol = 0
         self.C = np.zeros((0, 0, 3))
         self.oa = np.zeros((0, 2))  # each layout's antenna offset from its centre of mass
-        for name in ("a", "g", "kappa", "r", "b", "P00", "P01", "P11", "ll", "nis", "cnt", "start"):
+        for name in ("a", "g", "kappa", "r", "b", "P00", "P01", "P11", "ll", "nis", "cnt", "nisw", "cntw", "start"):
             setattr(self, name, np.zeros(0))
         self.k_next = data.n  # the next sample index the filters have not seen
 
@@ -131,7 +135,7 @@ class HypothesisBank:
         self._keys = {layout_key(p): i for i, p in enumerate(self.layouts)}
         self.C = self.C[idx]
         self.oa = self.oa[idx]
-        for name in ("a", "g", "kappa", "r", "b", "P00", "P01", "P11", "ll", "nis", "cnt", "start"):
+        for name in ("a", "g", "kappa", "r", "b", "P00", "P01", "P11", "ll", "nis", "cnt", "nisw", "cntw", "start"):
             setattr(self, name, getattr(self, name)[idx])
 
     def _sync_columns(self) -> None:
@@ -146,7 +150,8 @@ class HypothesisBank:
         r0 = float(z[0]) if z.size and math.isfinite(z[0]) else 0.0
         return {"r": np.full(h, r0), "b": np.zeros(h), "P00": np.full(h, self.R if z.size else 1.0),
                 "P01": np.zeros(h), "P11": np.full(h, self.p_b0), "ll": np.zeros(h),
-                "nis": np.zeros(h), "cnt": np.zeros(h), "start": np.full(h, float(start))}
+                "nis": np.zeros(h), "cnt": np.zeros(h), "nisw": np.zeros(h), "cntw": np.zeros(h),
+                "start": np.full(h, float(start))}
 
     # ------------------------------------------------------------------ filtering
     def _run(self, s: dict[str, np.ndarray], C: np.ndarray, oa: np.ndarray, k_from: int,
@@ -159,8 +164,8 @@ class HypothesisBank:
         w = munk_regressor(motion, oa)  # (K, H)
         a, g, kap = s["a"], s["g"], s["kappa"]
         r, b, P00, P01, P11 = s["r"], s["b"], s["P00"], s["P01"], s["P11"]
-        ll, nis, cnt = s["ll"], s["nis"], s["cnt"]
-        lam, R, qr, qb = self.lam, self.R, self.q_r, self.q_b
+        ll, nis, cnt, nisw, cntw = s["ll"], s["nis"], s["cnt"], s["nisw"], s["cntw"]
+        lam, R, qr, qb, lw = self.lam, self.R, self.q_r, self.q_b, self.lam_nis
         k_abs = (k_from + 1 + np.arange(z.shape[0]))[:, None]
         counts = k_abs >= s["start"][None, :] + self.settle
         late = bool(np.any(s["start"] > k_from))  # some filters start inside the window
@@ -168,7 +173,7 @@ class HypothesisBank:
         for k in range(z.shape[0]):
             if late:  # filters not started yet keep their initial state
                 keep = ~act[k]
-                old = (r, b, P00, P01, P11, ll, nis, cnt)
+                old = (r, b, P00, P01, P11, ll, nis, cnt, nisw, cntw)
             r = a * r + g * (tau[k] + kap * w[k] + b)
             P00, P01 = a * a * P00 + 2.0 * a * g * P01 + g * g * P11 + qr, a * P01 + g * P11
             P11 = P11 + qb
@@ -186,10 +191,12 @@ class HypothesisBank:
                 c = counts[k]
                 nis = np.where(c, lam * nis + e, nis)
                 cnt = np.where(c, lam * cnt + 1.0, cnt)
+                nisw = np.where(c, lw * nisw + e, nisw)
+                cntw = np.where(c, lw * cntw + 1.0, cntw)
             if late:
-                r, b, P00, P01, P11, ll, nis, cnt = (np.where(keep, o, v) for o, v in zip(
-                    old, (r, b, P00, P01, P11, ll, nis, cnt)))
-        s.update(r=r, b=b, P00=P00, P01=P01, P11=P11, ll=ll, nis=nis, cnt=cnt)
+                r, b, P00, P01, P11, ll, nis, cnt, nisw, cntw = (np.where(keep, o, v) for o, v in zip(
+                    old, (r, b, P00, P01, P11, ll, nis, cnt, nisw, cntw)))
+        s.update(r=r, b=b, P00=P00, P01=P01, P11=P11, ll=ll, nis=nis, cnt=cnt, nisw=nisw, cntw=cntw)
 
     def update(self) -> None:
         """Filter every sample of the data the bank has not seen yet."""
@@ -198,7 +205,7 @@ class HypothesisBank:
         self._sync_columns()
         if self.layouts:
             s = {n: getattr(self, n) for n in ("a", "g", "kappa", "r", "b", "P00", "P01", "P11",
-                                                "ll", "nis", "cnt", "start")}
+                                                "ll", "nis", "cnt", "nisw", "cntw", "start")}
             self._run(s, self.C, self.oa, self.k_next - 1, self.data.n)
             for n, v in s.items():
                 setattr(self, n, v)
@@ -226,7 +233,7 @@ class HypothesisBank:
                "start": np.repeat(np.asarray(starts, dtype=float), L)}
         for name in ("r", "b", "P00", "P01", "P11"):
             sub[name] = np.repeat([float(st[name]) for st in states], L)
-        for name in ("ll", "nis", "cnt"):
+        for name in ("ll", "nis", "cnt", "nisw", "cntw"):
             sub[name] = np.zeros(S * L)
         self._run(sub, tile(C1), tile(oa1), int(min(starts)), self.data.n)
         return {n: sub[n].reshape(S, L) for n in ("ll", "nis", "cnt")}
@@ -247,6 +254,10 @@ class HypothesisBank:
     def mean_nis(self) -> np.ndarray:
         """Mean normalised innovation squared of each hypothesis (1 for the right model)."""
         return self.nis / np.maximum(self.cnt, 1.0)
+
+    def recent_nis(self) -> tuple[np.ndarray, np.ndarray]:
+        """(mean NIS, effective sample count) over the last ``nis_window`` seconds."""
+        return self.nisw / np.maximum(self.cntw, 1e-9), self.cntw
 
     def best(self) -> tuple[int, float]:
         """(index, posterior) of the most likely hypothesis."""

@@ -135,10 +135,12 @@ def _nis_ok(nis: float, K: float, sigmas: float) -> bool:
 
 
 def _fits(bank: HypothesisBank, i: int, sigmas: float = 2.0) -> bool:
-    """The NIS of hypothesis ``i`` is what the right model gives (see :func:`_nis_ok`).
-    A layout found from motion among many candidates must pass 2 sigma; a change
-    among the few a platform can undergo, 3.5 (they are the whole hypothesis set)."""
-    return _nis_ok(float(bank.mean_nis()[i]), float(bank.cnt[i]), sigmas)
+    """The recent NIS of hypothesis ``i`` is what the right model gives (see
+    :func:`_nis_ok`). A layout found from motion among many candidates must pass 2
+    sigma; a change among the few a platform can undergo, 3.5 (they are the whole
+    hypothesis set)."""
+    nis, K = bank.recent_nis()
+    return _nis_ok(float(nis[i]), float(K[i]), sigmas)
 
 
 def _alternatives(bank: HypothesisBank, i: int) -> list[tuple[Platform, float]]:
@@ -153,6 +155,28 @@ def _alternatives(bank: HypothesisBank, i: int) -> list[tuple[Platform, float]]:
         if len(out) >= 8:
             break
     return out
+
+
+def _discriminating(bank: HypothesisBank, names: Sequence[str],
+                    top: int) -> tuple[np.ndarray, np.ndarray]:
+    """Force patterns over ``names`` that tell the likeliest layout of ``bank`` from the
+    ``top`` next ones: ``(U, S)``, U's columns the yaw rows' differences weighted by the
+    runner-ups' posterior relative to the first of them, S's the same unweighted and
+    divided by the pair's mean yaw inertia (forces -> rad/s^2)."""
+    if len(bank) < 2:
+        return np.zeros((len(names), 0)), np.zeros((len(names), 0))
+    p = bank.posterior()
+    order = np.argsort(-p)[:top + 1]
+    rows = []
+    for i in order:
+        lay = bank.layouts[i]
+        col = dict(zip(lay.thruster_names, lay.B[2]))
+        rows.append((np.array([col.get(n, 0.0) for n in names]), float(lay.mass_matrix[2, 2])))
+    w = p[order[1:]] / max(float(p[order[1]]), 1e-12)
+    U = [wj * (rows[0][0] - r) for wj, (r, _) in zip(w, rows[1:])]
+    S = [(rows[0][0] - r) / (0.5 * (rows[0][1] + inertia)) for r, inertia in rows[1:]]
+    k = len(U)
+    return np.array(U).T.reshape(len(names), k), np.array(S).T.reshape(len(names), k)
 
 
 class _Persist:
@@ -191,8 +215,14 @@ class FromMotion:
         self.bank = options.bank(data, dt)
         self._persist = _Persist()
         self._since_propose = 0
+        self._rng = np.random.default_rng(len(self.ids) + int(1000 * t0))
         if len(self.ids) == 1:
             self.bank.add([Platform([(0, 0)], hull=hull, hull_ids=self.ids)], k_from=self.k0)  # type: ignore[arg-type]
+
+    def directions(self, names: Sequence[str], top: int = 4) -> tuple[np.ndarray, np.ndarray]:
+        """``(U, S)`` like :meth:`NewHulls.directions`: force patterns that tell the most
+        likely layout from the next ones (empty before there are two)."""
+        return _discriminating(self.bank, names, top)
 
     @property
     def best(self) -> tuple[Platform | None, float]:
@@ -202,13 +232,25 @@ class FromMotion:
         i, p = self.bank.best()
         return self.bank.layouts[i], p
 
-    def _closure(self, rounds: int = 6) -> tuple[int, float]:
+    def _closure(self, rounds: int = 6, top: int = 3) -> tuple[int, float]:
+        """Local search: add the neighbours of the ``top`` likeliest layouts until the
+        best one's are all in the bank (the truth is rarely far from the best)."""
+        checked: set[tuple] = set()
         for _ in range(rounds):
-            i, pb = self.bank.best()
-            missing = [q for q in neighbours(self.bank.layouts[i]) if self.bank.index(q) is None]
+            post = self.bank.posterior()
+            order = [int(i) for i in np.argsort(-post)[:top] if post[i] > 1e-6 or i == np.argmax(post)]
+            missing: dict[tuple, Platform] = {}
+            for i in order:
+                key = layout_key(self.bank.layouts[i])
+                if key in checked:
+                    continue
+                checked.add(key)
+                for q in neighbours(self.bank.layouts[i]):
+                    if self.bank.index(q) is None:
+                        missing.setdefault(layout_key(q), q)
             if not missing:
                 break
-            self.bank.add(missing, k_from=self.k0)
+            self.bank.add(list(missing.values()), k_from=self.k0)
         return self.bank.best()
 
     def update(self, t: float) -> Finding | None:
@@ -220,7 +262,8 @@ class FromMotion:
         self.ls.update(q[0][self.cols], float(w[0, 0] * w[0, 1]), float(z[0]))
         self.bank.update()
         self._since_propose += 1
-        if self._since_propose >= 5 and len(self.ids) > 1:
+        every = 5 if len(self.bank) and self.bank.best()[1] > 0.9 else 2
+        if self._since_propose >= every and len(self.ids) > 1:
             self._since_propose = 0
             est = self.ls.estimate()
             if est is not None:
@@ -228,14 +271,15 @@ class FromMotion:
                 if len(self.bank):
                     post = self.bank.posterior()
                     top = [self.bank.layouts[i] for i in np.argsort(-post)[:3]]
-                cands = propose(est, self.ids, self.hull, top)  # type: ignore[arg-type]
+                cands = propose(est, self.ids, self.hull, top, samples=64,  # type: ignore[arg-type]
+                                rng=self._rng)
                 if self.may_leave:  # the echoing hulls need not all be attached
                     cands += [q for p in top for _, q in unlatch_candidates(p, self.keep)]
                 self.bank.add(cands, k_from=self.k0)
         if not len(self.bank):
             return None
         i, pb = self._closure()
-        ok = pb >= self.opt.confidence and _fits(self.bank, i) and t - self.t0 >= self.opt.min_time
+        ok = pb >= self.opt.confidence and _fits(self.bank, i, 3.0) and t - self.t0 >= self.opt.min_time
         n = self._persist(layout_key(self.bank.layouts[i]) if ok else None)
         if n < self.opt.persist:
             return None
@@ -280,21 +324,9 @@ class NewHulls:
     def directions(self, names: Sequence[str], top: int = 3) -> tuple[np.ndarray, np.ndarray]:
         """``(U, S)`` over the thruster ``names``: force patterns (columns of U) that tell
         the most likely candidate from each of the next ones (their yaw rows'
-        differences), and ``S`` mapping forces to the yaw acceleration (rad/s^2) by which
-        those pairs' predictions differ."""
-        p = self.bank.posterior()
-        order = np.argsort(-p)[:top + 1]
-        rows = []
-        for i in order:
-            lay = self.bank.layouts[i]
-            col = dict(zip(lay.thruster_names, lay.B[2]))
-            rows.append((np.array([col.get(n, 0.0) for n in names]), float(lay.mass_matrix[2, 2])))
-        # runner-ups weighted by how likely they still are next to the first of them
-        w = p[order[1:]] / max(float(p[order[1]]), 1e-12) if len(order) > 1 else np.zeros(0)
-        U = [wj * (rows[0][0] - r) for wj, (r, _) in zip(w, rows[1:])]
-        S = [(rows[0][0] - r) / (0.5 * (rows[0][1] + inertia)) for r, inertia in rows[1:]]
-        k = len(U)
-        return np.array(U).T.reshape(len(names), k), np.array(S).T.reshape(len(names), k)
+        differences, weighted by how likely they still are), and ``S`` mapping forces to
+        the yaw acceleration (rad/s^2) by which those pairs' predictions differ."""
+        return _discriminating(self.bank, names, top)
 
     def update(self, t: float) -> Finding | None:
         self.bank.update()

@@ -170,20 +170,21 @@ def neighbours(p: Platform) -> list[Platform]:
     along it."""
     out: list[Platform] = _shears(p)
     ids, cells = list(p.hull_ids), list(p.cells)
+    occupied = set(cells)
     for k, hid in enumerate(ids):
-        rest_cells = cells[:k] + cells[k + 1:]
-        rest_ids = ids[:k] + ids[k + 1:]
-        if not rest_cells:
+        others = cells[:k] + cells[k + 1:]
+        if not others:
             continue
-        try:
-            rest = Platform(rest_cells, hull=p.hull, hull_ids=rest_ids)
-        except PlatformError:
-            continue
-        occupied = set(rest_cells)
-        for i, j in {nb for c in rest_cells for nb in ((c[0] + 1, c[1]), (c[0] - 1, c[1]),
-                                                         (c[0], c[1] + 1), (c[0], c[1] - 1))}:
-            if (i, j) not in occupied and (i, j) != cells[k]:
-                out.append(rest.with_hull((i, j), hull_id=hid))
+        for i, j in sorted({nb for c in others for nb in ((c[0] + 1, c[1]), (c[0] - 1, c[1]),
+                                                         (c[0], c[1] + 1), (c[0], c[1] - 1))}):
+            if (i, j) in occupied:
+                continue
+            moved = list(cells)
+            moved[k] = (i, j)
+            try:  # the moved layout must be connected (the rest alone need not be)
+                out.append(Platform(moved, hull=p.hull, hull_ids=ids))
+            except PlatformError:
+                continue
     for a in range(len(ids)):
         for b in range(a + 1, len(ids)):
             sw = list(cells)
@@ -193,9 +194,12 @@ def neighbours(p: Platform) -> list[Platform]:
 
 
 def propose(est: dict[str, object], ids: Sequence[int], hull: Hull, around: Sequence[Platform] = (),
-            n_scales: int = 24) -> list[Platform]:
+            n_scales: int = 24, samples: int = 0,
+            rng: np.random.Generator | None = None) -> list[Platform]:
     """Valid layouts near the continuous estimate ``est`` (from :meth:`OffsetLS.estimate`)
-    over a range of scales, plus the :func:`neighbours` of the layouts in ``around``."""
+    over a range of scales, plus the :func:`neighbours` of the layouts in ``around``,
+    plus ``samples`` layouts snapped from draws of the estimate's own distribution (so
+    the candidates cover what the data still allows, not only its centre)."""
     bx = np.asarray(est["beta_x"], dtype=float)
     by = np.asarray(est["beta_y"], dtype=float)
     n = len(ids)
@@ -225,4 +229,18 @@ def propose(est: dict[str, object], ids: Sequence[int], hull: Hull, around: Sequ
         for i in _snap(bx / (s * hull.length)):
             for j in _snap(by / (s * hull.width)):
                 put(_layout(ids, i, j, hull))
+    if samples and rng is not None:
+        cov = np.asarray(est["cov"], dtype=float)
+        mean = np.concatenate([bx[1:], by[1:], [g]])
+        try:
+            draws = rng.multivariate_normal(mean, cov, size=samples, method="cholesky")
+        except (np.linalg.LinAlgError, ValueError):
+            draws = np.zeros((0, mean.size))
+        sharp = g > 0 and g_std < 0.3 * g
+        for d in draws:
+            dx, dy = d[: n - 1], d[n - 1: 2 * n - 2]
+            sc = d[-1] if sharp and d[-1] > 0 else float(np.exp(rng.uniform(np.log(g_lo), np.log(g_hi))))
+            ux = np.concatenate([[-dx.sum()], dx]) / (sc * hull.length)
+            uy = np.concatenate([[-dy.sum()], dy]) / (sc * hull.width)
+            put(_layout(ids, _snap(ux, keep=1)[0], _snap(uy, keep=1)[0], hull))
     return list(out.values())

@@ -413,6 +413,14 @@ class LayoutSupervisor:
                 return f
             g = U @ np.sign(self._exc_g[: U.shape[1]])
             g[~live] = 0.0
+        elif isinstance(self._task, FromMotion):  # explore, and tell the best from the next
+            U, _ = self._task.directions(names)
+            if U.shape[1]:
+                gt = U @ np.sign(self._exc_g[: U.shape[1]])
+                gt[~live] = 0.0
+                nt, nr = float(np.linalg.norm(gt)), float(np.linalg.norm(g))
+                if nt > 1e-12 and nr > 1e-12:
+                    g = g / nr + gt / nt
         Bl = B[:, live]
         v = np.zeros(len(names))
         try:
