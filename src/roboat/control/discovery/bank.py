@@ -17,11 +17,13 @@ from collections.abc import Sequence
 import numpy as np
 
 from ...model.platform import Platform
-from .yaw import YawData, layout_coefficients, munk_regressor, yaw_physics
+from .yaw import YawData, cm_velocity_step, layout_coefficients, munk_velocity, yaw_physics
 
 __all__ = ["HypothesisBank", "layout_key"]
 
 _LOG2PI = math.log(2.0 * math.pi)
+_FILTER = ("r", "b", "P00", "P01", "P11", "u", "v")  # a filter's state
+_ALL = ("a", "g", "kappa", "nh", *_FILTER, "ll", "nis", "cnt", "nisw", "cntw", "start")
 
 
 def layout_key(p: Platform) -> tuple:
@@ -74,7 +76,8 @@ class HypothesisBank:
         self._ncol = 0
         self.C = np.zeros((0, 0, 3))
         self.oa = np.zeros((0, 2))  # each layout's antenna offset from its centre of mass
-        for name in ("a", "g", "kappa", "r", "b", "P00", "P01", "P11", "ll", "nis", "cnt", "nisw", "cntw", "start"):
+        self._hull: object = None
+        for name in _ALL:
             setattr(self, name, np.zeros(0))
         self.k_next = data.n  # the next sample index the filters have not seen
 
@@ -111,15 +114,22 @@ class HypothesisBank:
             h = len(fresh)
             C = np.stack([layout_coefficients(p, self.data.ids) for p in fresh])
             phys = np.array([yaw_physics(p, self.dt) for p in fresh]).reshape(h, 3)
-            cols = {"a": phys[:, 0], "g": phys[:, 1], "kappa": phys[:, 2]}
+            cols = {"a": phys[:, 0], "g": phys[:, 1], "kappa": phys[:, 2],
+                    "nh": np.array([float(p.n_hulls) for p in fresh])}
+            self._hull = fresh[0].hull
             init = self._initial(start, h)
             if state is not None:
-                for name in ("r", "b", "P00", "P01", "P11"):
+                for name in _FILTER:
                     init[name] = np.full(h, float(state[name]))
             sub = {**cols, **init}
             a = self.data.antenna
             oa = np.array([p.hull_offsets[p.index_of(a)] if a in p.hull_ids else (0.0, 0.0)
                            for p in fresh]).reshape(h, 2)
+            if state is None:  # the controller's velocity estimate, moved to each layout's CM
+                m0 = self.data.window(start, start + 1)[1]
+                if m0.shape[0]:
+                    uv = munk_velocity(m0, oa)
+                    sub["u"], sub["v"] = uv[0][0], uv[1][0]
             self._run(sub, C, oa, start, self.k_next)
             self.layouts.extend(fresh)
             self.C = np.concatenate([self.C, C], axis=0) if self.C.size else C
@@ -135,7 +145,7 @@ class HypothesisBank:
         self._keys = {layout_key(p): i for i, p in enumerate(self.layouts)}
         self.C = self.C[idx]
         self.oa = self.oa[idx]
-        for name in ("a", "g", "kappa", "r", "b", "P00", "P01", "P11", "ll", "nis", "cnt", "nisw", "cntw", "start"):
+        for name in _ALL:
             setattr(self, name, getattr(self, name)[idx])
 
     def _sync_columns(self) -> None:
@@ -151,7 +161,7 @@ class HypothesisBank:
         return {"r": np.full(h, r0), "b": np.zeros(h), "P00": np.full(h, self.R if z.size else 1.0),
                 "P01": np.zeros(h), "P11": np.full(h, self.p_b0), "ll": np.zeros(h),
                 "nis": np.zeros(h), "cnt": np.zeros(h), "nisw": np.zeros(h), "cntw": np.zeros(h),
-                "start": np.full(h, float(start))}
+                "start": np.full(h, float(start)), "u": np.zeros(h), "v": np.zeros(h)}
 
     # ------------------------------------------------------------------ filtering
     def _run(self, s: dict[str, np.ndarray], C: np.ndarray, oa: np.ndarray, k_from: int,
@@ -161,9 +171,13 @@ class HypothesisBank:
             return
         z, motion, q = self.data.window(k_from + 1, k_to)
         tau = np.einsum("hmj,kmj->kh", C, q)  # (K, H)
-        w = munk_regressor(motion, oa)  # (K, H)
+        incl = C[:, :, 2]  # 1 for the hulls a layout has
+        fx = -np.einsum("hm,km->kh", incl, q[:, :, 1])  # thrust of those hulls
+        fy = np.einsum("hm,km->kh", incl, q[:, :, 0])
+        hp, nh, dt = self._hull, s["nh"], self.dt
         a, g, kap = s["a"], s["g"], s["kappa"]
         r, b, P00, P01, P11 = s["r"], s["b"], s["P00"], s["P01"], s["P11"]
+        u, v = s["u"], s["v"]
         ll, nis, cnt, nisw, cntw = s["ll"], s["nis"], s["cnt"], s["nisw"], s["cntw"]
         lam, R, qr, qb, lw = self.lam, self.R, self.q_r, self.q_b, self.lam_nis
         k_abs = (k_from + 1 + np.arange(z.shape[0]))[:, None]
@@ -173,8 +187,13 @@ class HypothesisBank:
         for k in range(z.shape[0]):
             if late:  # filters not started yet keep their initial state
                 keep = ~act[k]
-                old = (r, b, P00, P01, P11, ll, nis, cnt, nisw, cntw)
-            r = a * r + g * (tau[k] + kap * w[k] + b)
+                old = (r, b, P00, P01, P11, ll, nis, cnt, nisw, cntw, u, v)
+            # the centre of mass's surge and sway over the interval, from the thrust and
+            # the yaw rate (two RK4 steps): the same equations for any layout of nh hulls
+            uv0 = u * v
+            u, v = cm_velocity_step(u, v, r, fx[k], fy[k], nh, hp, dt)  # type: ignore[arg-type]
+            w = 0.5 * (uv0 + u * v)
+            r = a * r + g * (tau[k] + kap * w + b)
             P00, P01 = a * a * P00 + 2.0 * a * g * P01 + g * g * P11 + qr, a * P01 + g * P11
             P11 = P11 + qb
             zk = z[k]
@@ -194,9 +213,11 @@ class HypothesisBank:
                 nisw = np.where(c, lw * nisw + e, nisw)
                 cntw = np.where(c, lw * cntw + 1.0, cntw)
             if late:
-                r, b, P00, P01, P11, ll, nis, cnt, nisw, cntw = (np.where(keep, o, v) for o, v in zip(
-                    old, (r, b, P00, P01, P11, ll, nis, cnt, nisw, cntw)))
-        s.update(r=r, b=b, P00=P00, P01=P01, P11=P11, ll=ll, nis=nis, cnt=cnt, nisw=nisw, cntw=cntw)
+                r, b, P00, P01, P11, ll, nis, cnt, nisw, cntw, u, v = (
+                    np.where(keep, o, x) for o, x in zip(
+                        old, (r, b, P00, P01, P11, ll, nis, cnt, nisw, cntw, u, v)))
+        s.update(r=r, b=b, P00=P00, P01=P01, P11=P11, ll=ll, nis=nis, cnt=cnt, nisw=nisw,
+                 cntw=cntw, u=u, v=v)
 
     def update(self) -> None:
         """Filter every sample of the data the bank has not seen yet."""
@@ -204,8 +225,7 @@ class HypothesisBank:
             return
         self._sync_columns()
         if self.layouts:
-            s = {n: getattr(self, n) for n in ("a", "g", "kappa", "r", "b", "P00", "P01", "P11",
-                                                "ll", "nis", "cnt", "nisw", "cntw", "start")}
+            s = {n: getattr(self, n) for n in _ALL}
             self._run(s, self.C, self.oa, self.k_next - 1, self.data.n)
             for n, v in s.items():
                 setattr(self, n, v)
@@ -231,7 +251,9 @@ class HypothesisBank:
         tile = lambda v: np.tile(v, (S,) + (1,) * (v.ndim - 1))  # noqa: E731
         sub = {"a": tile(phys[:, 0]), "g": tile(phys[:, 1]), "kappa": tile(phys[:, 2]),
                "start": np.repeat(np.asarray(starts, dtype=float), L)}
-        for name in ("r", "b", "P00", "P01", "P11"):
+        sub["nh"] = tile(np.array([float(p.n_hulls) for p in layouts]))
+        self._hull = layouts[0].hull
+        for name in _FILTER:
             sub[name] = np.repeat([float(st[name]) for st in states], L)
         for name in ("ll", "nis", "cnt", "nisw", "cntw"):
             sub[name] = np.zeros(S * L)
@@ -240,7 +262,7 @@ class HypothesisBank:
 
     def state(self, i: int) -> dict[str, float]:
         """The filter state of hypothesis ``i`` after the last sample it saw."""
-        return {n: float(getattr(self, n)[i]) for n in ("r", "b", "P00", "P01", "P11")}
+        return {n: float(getattr(self, n)[i]) for n in _FILTER}
 
     # ------------------------------------------------------------------ results
     def posterior(self) -> np.ndarray:

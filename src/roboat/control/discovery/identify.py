@@ -24,7 +24,7 @@ from ...model.platform import Platform
 from .bank import HypothesisBank, layout_key
 from .layout import equivalent, latch_candidates, unlatch_candidates
 from .offsets import OffsetLS, neighbours, propose
-from .yaw import YawData
+from .yaw import YawData, cm_velocity_step
 
 __all__ = ["DiscoveryOptions", "Finding", "FromMotion", "NewHulls", "Watch"]
 
@@ -216,6 +216,8 @@ class FromMotion:
         self._persist = _Persist()
         self._since_propose = 0
         self._rng = np.random.default_rng(len(self.ids) + int(1000 * t0))
+        self._uv: tuple[float, float] | None = None  # surge, sway of the CM (layout-free)
+        self._checked: set[tuple] = set()  # layouts whose two-move neighbourhood was scored
         if len(self.ids) == 1:
             self.bank.add([Platform([(0, 0)], hull=hull, hull_ids=self.ids)], k_from=self.k0)  # type: ignore[arg-type]
 
@@ -253,13 +255,44 @@ class FromMotion:
             self.bank.add(list(missing.values()), k_from=self.k0)
         return self.bank.best()
 
+    def _two_moves_checked(self, i: int, margin: float = 3.0) -> bool:
+        """Before a layout is reported: score every layout two moves from it on the data
+        so far (a scratch bank), put those nearly as likely into the bank, and say whether
+        it is still the best (a local search stops at the first hill)."""
+        best = self.bank.layouts[i]
+        key = layout_key(best)
+        if key in self._checked:
+            return True
+        first = {layout_key(q): q for q in neighbours(best)}
+        second: dict[tuple, Platform] = dict(first)
+        for q in first.values():
+            for r in neighbours(q):
+                second.setdefault(layout_key(r), r)
+        fresh = [q for k_, q in second.items() if k_ != key and self.bank.index(q) is None]
+        if fresh:
+            scratch = self.opt.bank(self.data, self.dt)
+            scratch.add(fresh, k_from=self.k0)
+            good = [q for q, ll in zip(scratch.layouts, scratch.ll) if ll >= self.bank.ll[i] - margin]
+            if good:
+                self.bank.add(good, k_from=self.k0)
+        self._checked.add(key)
+        return self.bank.best()[0] == self.bank.index(best)
+
     def update(self, t: float) -> Finding | None:
         """Take the newest sample; a :class:`Finding` once the layout is settled."""
         k = self.data.n - 1
         if k < self.k0:
             return None
         z, w, q = self.data.window(k, k + 1)
-        self.ls.update(q[0][self.cols], float(w[0, 0] * w[0, 1]), float(z[0]))
+        qk = q[0][self.cols]
+        if self._uv is None:  # start from the controller's estimate (forgotten in a second or two)
+            self._uv = (float(w[0, 0]), float(w[0, 1]))
+        u0, v0 = self._uv
+        r = float(z[0]) if math.isfinite(z[0]) else 0.0
+        u1, v1 = cm_velocity_step(np.float64(u0), np.float64(v0), np.float64(r), -qk[:, 1].sum(),
+                                  qk[:, 0].sum(), np.float64(len(self.ids)), self.hull, self.dt)  # type: ignore[arg-type]
+        self._uv = (float(u1), float(v1))
+        self.ls.update(qk, 0.5 * (u0 * v0 + u1 * v1), float(z[0]))
         self.bank.update()
         self._since_propose += 1
         every = 5 if len(self.bank) and self.bank.best()[1] > 0.9 else 2
@@ -282,6 +315,9 @@ class FromMotion:
         ok = pb >= self.opt.confidence and _fits(self.bank, i, 3.0) and t - self.t0 >= self.opt.min_time
         n = self._persist(layout_key(self.bank.layouts[i]) if ok else None)
         if n < self.opt.persist:
+            return None
+        if not self._two_moves_checked(i):  # a better layout two moves away: keep looking
+            self._persist(None)
             return None
         return Finding("identified", self.bank.layouts[i], pb, t, self.t0,
                        alternatives=_alternatives(self.bank, i))

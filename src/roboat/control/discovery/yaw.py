@@ -8,7 +8,14 @@ yaw obeys, exactly for the truth plant of :mod:`roboat.model.platform`,
 with (X_h, Y_h) hull h's offset from the centre of mass, F_x,h, F_y,h the force its
 thrusters push with and m_h the moment they make about its own centre (both known from
 the thrust echo), I, d the platform's yaw inertia and damping (known once the layout is),
-and n (m11 − m22) u v the Munk moment. Its thrust rows do not depend on the layout at all
+and n (m11 − m22) u v the Munk moment. Its surge and sway at the centre of mass obey
+equations that do not depend on the layout either,
+
+    n m11 u̇ = Σ F_x + n m22 v r − n ζu u,     n m22 v̇ = Σ F_y − n m11 u r − n ζv v,
+
+so the filters integrate them from the thrust echo and the yaw rate (their time constants
+are about a second: the start value is soon forgotten) rather than trusting the
+controller's velocity estimate of a point that may not be the centre of mass. Its thrust rows do not depend on the layout at all
 (every hull's thrusters push the same way), so *everything* the layout changes in how
 the platform answers its thrusters is in this one equation: discovery fits it. Under a
 zero-order hold over a sample ``dt`` it is exactly
@@ -29,7 +36,7 @@ import numpy as np
 from ...model.platform import Platform
 from ...model.vessel import Hull
 
-__all__ = ["YawData", "hull_wrenches", "layout_coefficients", "munk_regressor", "yaw_physics"]
+__all__ = ["YawData", "hull_wrenches", "layout_coefficients", "munk_velocity", "cm_velocity_step", "yaw_physics"]
 
 _NAME = re.compile(r"^h(\d+)_f(\d+)$")
 
@@ -66,13 +73,37 @@ def yaw_physics(p: Platform, dt: float) -> tuple[float, float, float]:
     return a, g, kappa
 
 
-def munk_regressor(w: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    """``u v`` at the centre of mass of layouts whose antenna hull sits at ``offsets``
-    (H, 2) from their centre of mass, from the stored motion ``w`` (K, 5): (K, H)."""
+def munk_velocity(w: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(u, v)`` (K, H) at the centre of mass of layouts whose antenna hull sits at
+    ``offsets`` (H, 2) from their centre of mass, from the stored motion ``w`` (K, 5)."""
     u, v, r, ox, oy = (w[:, i:i + 1] for i in range(5))
     dx = ox - offsets[None, :, 0]  # (cm - tracked point) = antenna offset from the point - o_L
     dy = oy - offsets[None, :, 1]
-    return (u - r * dy) * (v + r * dx)
+    return u - r * dy, v + r * dx
+
+
+def cm_velocity_step(u: np.ndarray, v: np.ndarray, r: np.ndarray, fx: np.ndarray, fy: np.ndarray,
+                     n_hulls: np.ndarray, hull: Hull, dt: float, steps: int = 2
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Surge and sway at the centre of mass after ``dt`` (RK4, ``steps`` steps) under the
+    total thrust ``fx, fy`` of ``n_hulls`` hulls turning at ``r`` (the layout-free
+    translation equations of the module docstring). Works on arrays elementwise."""
+    cu, cv = hull.zeta_u / hull.m11, hull.zeta_v / hull.m22
+    ruv, rvu = hull.m22 / hull.m11, hull.m11 / hull.m22
+    bu, bv = fx / (n_hulls * hull.m11), fy / (n_hulls * hull.m22)
+    h = dt / steps
+
+    def f(u_: np.ndarray, v_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return bu + ruv * v_ * r - cu * u_, bv - rvu * u_ * r - cv * v_
+
+    for _ in range(steps):
+        a1, b1 = f(u, v)
+        a2, b2 = f(u + 0.5 * h * a1, v + 0.5 * h * b1)
+        a3, b3 = f(u + 0.5 * h * a2, v + 0.5 * h * b2)
+        a4, b4 = f(u + h * a3, v + h * b3)
+        u = u + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+        v = v + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
+    return u, v
 
 
 def layout_coefficients(p: Platform, ids: Sequence[int]) -> np.ndarray:
