@@ -113,7 +113,7 @@ def test_unannounced_latch_is_found_and_tracking_stays_close_to_the_told_run() -
     rt, ru, w = _pair([{"t": te, "kind": "latch", "cell": [1, 1]}],
                       [{"t": te, "kind": "latch", "cell": [1, 1], "known": False}], te)
     found = _findings(ru, "latched")
-    assert found and found[0]["hull"] == 3 and found[0]["cells"]["3"] == [1, 1]
+    assert found and found[0]["hull"] == 3 and found[0]["cells"][3] == [1, 1]
     assert found[0]["t"] - te <= 3.0  # measured: 1.0 s
     assert ru.error[w].mean() <= 1.2 * rt.error[w].mean() + 0.01
     assert ru.error[w].max() <= rt.error[w].max() + 0.10
@@ -152,7 +152,7 @@ def test_wrong_latch_reports_are_caught_by_the_data_and_the_layout_reidentified(
     kinds = [e["kind"] for e in log]
     assert "misfit" in kinds and "identified" in kinds, kinds
     found = _findings(r, "identified")[-1]
-    assert found["cells"] == {"0": [0, 0], "1": [1, 0], "2": [0, 1]}
+    assert found["cells"] == {0: [0, 0], 1: [1, 0], 2: [0, 1]}
 
 
 def test_supervisor_options_and_inputs_are_checked() -> None:

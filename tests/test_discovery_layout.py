@@ -32,8 +32,8 @@ def test_reports_rebuild_any_platform_in_any_order(cells: list, rnd) -> None:
 def test_reports_grow_the_platform_as_they_arrive() -> None:
     # 0 - 1 - 2 in a row along x (bow = +x), 3 on the port side of 2
     reps = LatchReports(anchor=0)
-    assert reps.add(0, {"bow": 1}).hull_map() == {0: (0, 0), 1: (1, 0)}
-    assert reps.add(2, {"stern": 1, "port": 3}).hull_map() == {0: (0, 0), 1: (1, 0)}
+    assert reps.add(0, {"bow": 1}).hull_map() == {0: (0, 0), 1: (1, 0)}  # 1 has not reported
+    assert reps.add(3, {"starboard": 2}).hull_map() == {0: (0, 0), 1: (1, 0)}
     assert reps.unconnected == (2, 3)  # heard of, not yet connected to the anchor
     p = reps.add(1, {"stern": 0, "bow": 2})
     assert p.hull_map() == {0: (0, 0), 1: (1, 0), 2: (2, 0), 3: (2, 1)}
@@ -44,9 +44,10 @@ def test_reports_grow_the_platform_as_they_arrive() -> None:
     ({0: {"bow": 1}, 1: {"stern": 2}},
      "hull 0 says its bow is latched to hull 1, but hull 1 says its stern is latched to hull 2"),
     ({0: {"bow": 1}, 1: {"port": 2}}, "hull 0 says its bow is latched to hull 1, but hull 1 says its stern is free"),
-    ({0: {"bow": 1, "port": 2}, 1: {"port": 3}, 3: {"stern": 2}},
-     "the loop of latches does not close"),
-    ({0: {"bow": 1, "port": 2}, 1: {"port": 3}, 2: {"bow": 4}}, "hulls 3 and 4 would both be at cell [1, 1]"),
+    ({0: {"bow": 1, "port": 2}, 1: {"stern": 0, "port": 4}, 2: {"starboard": 0, "port": 4}},
+     "at two cells"),
+    ({0: {"bow": 1, "port": 2}, 1: {"stern": 0, "port": 3}, 2: {"starboard": 0, "bow": 4}},
+     "hulls 3 and 4 would both be at cell [1, 1]"),
     ({0: {"bow": 0}}, "hull 0 says its bow is latched to itself"),
     ({0: {"bow": 1, "port": 1}}, "both its bow and its port are latched to hull 1"),
     ({0: {"top": 1}}, "unknown side 'top'; sides are bow, stern, port, starboard"),
@@ -95,15 +96,17 @@ def test_equivalent_layouts_of_hulls_whose_thrusters_miss_an_arm() -> None:
     shuffled = Platform([(1, 0), (0, 0), (2, 0)], hull=forward_only)  # same y for every hull
     assert equivalent(row, shuffled) and not same_layout(row, shuffled)
     assert classify(shuffled, row) == "equivalent"
-    # a Roboat hull that lost both lateral thrusters: its place along x is not in B
+    # Roboat hulls that lost both lateral thrusters: their places along x are not in B
     a = Platform([(0, 0), (1, 0), (2, 0)])
-    b = Platform([(0, 0), (2, 0), (1, 0)])
-    working = [n for n in a.thruster_names if not n.startswith(("h1_f3", "h1_f4", "h2_f3", "h2_f4"))]
-    assert not equivalent(a, b) and classify(b, a, working) == "wrong"
-    same_x = Platform([(0, 0), (1, 0), (1, 1)], hull_ids=[0, 1, 2])
-    other_x = Platform([(0, 0), (1, 0), (0, 1)], hull_ids=[0, 1, 2])
-    work = [n for n in same_x.thruster_names if n not in ("h2_f3", "h2_f4", "h0_f3", "h0_f4", "h1_f3", "h1_f4")]
-    assert not equivalent(same_x, other_x, work)  # the CM moves: the others' arms change too
+    b = Platform([(0, 0), (2, 0), (1, 0)])  # hulls 1 and 2 swapped
+    working = [n for n in a.thruster_names if n not in ("h1_f3", "h1_f4", "h2_f3", "h2_f4")]
+    assert not equivalent(a, b) and classify(b, a) == "wrong"
+    assert equivalent(a, b, working) and classify(b, a, working) == "equivalent"
+    # with forward thrust only, x never enters B: any layout with the same y per hull
+    here = Platform([(0, 0), (1, 0), (1, 1)], hull_ids=[0, 1, 2])
+    there = Platform([(0, 0), (1, 0), (0, 1)], hull_ids=[0, 1, 2])
+    forward = [n for n in here.thruster_names if n.endswith(("_f1", "_f2"))]
+    assert equivalent(here, there, forward) and not equivalent(here, there)
 
 
 def test_latch_and_unlatch_candidates() -> None:
@@ -128,7 +131,7 @@ def test_random_platforms_are_connected_with_ids_0_to_n() -> None:
 def test_a_platform_placed_elsewhere_keeps_B_and_moves_its_cm() -> None:
     p = Platform.from_shape("L3")
     q = p.placed((1.0, -2.0))
-    np.testing.assert_array_equal(q.B, p.B)
+    np.testing.assert_array_equal(q.B, p.B)  # to the last bit
     np.testing.assert_allclose(q.cm - p.cm, [1.0, -2.0])
     assert q != p and q.with_hull((1, 1)).origin == (1.0, -2.0)
     assert q.without_hull_id(2).origin == (1.0, -2.0)

@@ -63,6 +63,9 @@ class Recorder:
     def thruster_names(self) -> tuple[str, ...]:
         return self.names
 
+    def set_platform(self, platform: Platform) -> None:
+        self.platform = platform
+
     def observe_thrusters(self, names, forces, announced=()) -> None:
         self.echoes.append((tuple(names), np.array(forces), tuple(announced)))
         self.names = tuple(names)
@@ -79,13 +82,13 @@ def test_honest_run_gives_no_tau_and_a_per_thruster_echo_through_changes() -> No
                           events=[Latch(1.0, (1, 0), known=False), Unlatch(2.0, 1, known=False)])
     assert res.completed and res.meta["honest"]
     assert all(y.shape == (4,) for y in ctrl.ys)
-    names_at = {round(1 + 0.2 * k, 1): e[0] for k, e in enumerate(ctrl.echoes)}
-    assert len(names_at[1.2]) == 8 and "h2_f1" in names_at[1.4]  # hull 2 joined the bus
+    names_at = {round(0.2 * (k + 1), 1): e[0] for k, e in enumerate(ctrl.echoes)}  # observed at
+    assert len(names_at[1.0]) == 8 and "h2_f1" in names_at[1.2]  # hull 2 joined the bus at 1.0
     assert [e[2] for e in ctrl.echoes if e[2]] == [(2,)]  # announced once, by id only
     # after the unannounced unlatch hull 1 still echoes (12 thrusters) but the plant has 8
     assert len(ctrl.echoes[-1][0]) == 12 and res.forces_applied.shape[1] >= 12
     assert np.all(ctrl.echoes[-1][1] == 5.0)
-    assert res.meta["events_applied"][-1]["cells"] == [[0, 0], [0, 1]] or True
+    assert res.meta["events_applied"][-1]["cells"] == [[0, 0], [1, 0]]
 
 
 def test_a_plain_controller_not_told_keeps_running() -> None:

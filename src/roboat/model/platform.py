@@ -303,8 +303,10 @@ class Platform:
 
     @cached_property
     def hull_offsets(self) -> np.ndarray:
-        """Hull centres from the platform CM in the body frame, shape (n, 2)."""
-        return self.hull_centres - self.cm
+        """Hull centres from the platform CM in the body frame, shape (n, 2) (the same
+        for every :attr:`origin`, to the last bit)."""
+        c = np.array(self._cells, dtype=float) * np.array([self.hull.length, self.hull.width])
+        return c - c.mean(axis=0)
 
     @cached_property
     def thruster_positions(self) -> np.ndarray:

@@ -312,7 +312,8 @@ class FromMotion:
         if not len(self.bank):
             return None
         i, pb = self._closure()
-        ok = pb >= self.opt.confidence and _fits(self.bank, i, 3.0) and t - self.t0 >= self.opt.min_time
+        ok = (pb >= self.opt.confidence and _fits(self.bank, i, 3.0) and t - self.t0 >= self.opt.min_time
+              and _nis_ok(float(self.bank.mean_nis()[i]), float(self.bank.cnt[i]), 2.5))
         n = self._persist(layout_key(self.bank.layouts[i]) if ok else None)
         if n < self.opt.persist:
             return None

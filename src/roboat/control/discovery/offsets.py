@@ -232,8 +232,11 @@ def propose(est: dict[str, object], ids: Sequence[int], hull: Hull, around: Sequ
     if samples and rng is not None:
         cov = np.asarray(est["cov"], dtype=float)
         mean = np.concatenate([bx[1:], by[1:], [g]])
-        try:
-            draws = rng.multivariate_normal(mean, cov, size=samples, method="cholesky")
+        try:  # half from the estimate's distribution, half from a 3x wider one (its model
+            # is rougher than its covariance says)
+            draws = np.vstack([
+                rng.multivariate_normal(mean, cov, size=samples - samples // 2, method="cholesky"),
+                rng.multivariate_normal(mean, 9.0 * cov, size=samples // 2, method="cholesky")])
         except (np.linalg.LinAlgError, ValueError):
             draws = np.zeros((0, mean.size))
         sharp = g > 0 and g_std < 0.3 * g

@@ -278,9 +278,7 @@ class LayoutSupervisor:
             motion[:3] = (float(last.x_hat[3]), float(last.x_hat[4]), float(last.x_hat[5]))
         if self._echo is not None:
             names, forces = self._echo
-            wr = hull_wrenches(names, forces, self.hull)
-            for h in self._detached:
-                wr.pop(h, None)  # gone: its thrust moves only itself
+            wr = hull_wrenches(names, forces, self.hull)  # (a layout without a hull ignores its)
             self.data.append(t, float(y[3]), wr, motion)
             self._discover(t, names)
             if self.opt.hedge:
@@ -358,9 +356,9 @@ class LayoutSupervisor:
         found = task.update(t)
         if found is None:
             return
-        if found == "misfit":
+        if found == "misfit":  # every hull on the bus is a suspect, in or out
             self._note(t, "misfit", "the believed layout no longer explains the yaw response")
-            self._begin_identify(t, self.belief.hull_ids, reason="layout stopped fitting",
+            self._begin_identify(t, sorted(present), reason="layout stopped fitting",
                                  may_leave=True)
             return
         assert isinstance(found, Finding)
@@ -368,6 +366,7 @@ class LayoutSupervisor:
             self._detached.add(found.hull)
         if isinstance(task, FromMotion):  # hulls that echo but are not in the layout left
             self._detached |= set(task.ids) - set(found.layout.hull_ids)
+            self._detached -= set(found.layout.hull_ids)
         self.findings.append(found)
         alts = [{h: list(c) for h, c in sorted(canonical_cells(p).items())} for p, _ in found.alternatives]
         self._adopt(found.layout, {"kind": found.kind, "confidence": found.confidence,
@@ -449,8 +448,8 @@ class LayoutSupervisor:
         """(amplitude, thrusters to excite, the ``B`` whose null space to stay in)."""
         task = self._task
         attached = [n for n in out_names if _hull_of(n) not in self._detached]
-        if isinstance(task, FromMotion):
-            names = [n for n in attached if _hull_of(n) in task.ids]
+        if isinstance(task, FromMotion):  # (a suspect that may have left is excited too)
+            names = [n for n in out_names if _hull_of(n) in task.ids]
             best, _ = task.best
             cols = _agnostic_columns(names, self.hull) if best is None else _columns(best, names)
             return self.opt.excitation, names, cols
