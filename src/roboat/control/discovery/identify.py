@@ -22,7 +22,7 @@ import numpy as np
 
 from ...model.platform import Platform
 from .bank import HypothesisBank, layout_key
-from .layout import equivalent, latch_candidates, unlatch_candidates
+from .layout import canonical_cells, equivalent, latch_candidates, unlatch_candidates
 from .offsets import OffsetLS, neighbours, propose
 from .yaw import YawData, cm_velocity_step
 
@@ -121,7 +121,7 @@ class Finding:
     """Other candidates with a posterior of at least 1e-3, or equivalent to the layout."""
 
     def describe(self) -> str:
-        hm = {h: list(c) for h, c in sorted(self.layout.hull_map().items())}
+        hm = {h: list(c) for h, c in sorted(canonical_cells(self.layout).items())}
         what = {"identified": "layout identified", "latched": f"hull {self.hull} latched",
                 "unlatched": f"hull {self.hull} left"}.get(self.kind, self.kind)
         return (f"{what} after {self.t - self.since:.1f} s (confidence {self.confidence:.4f}): "

@@ -118,6 +118,7 @@ class LayoutSupervisor:
         self._exc_age = 0
         self._t = 0.0
         self._hedge = np.zeros(2)  # the tracked point's offset from the belief's CM
+        self._told_entry: dict[str, Any] | None = None
         self.phase = "confident"
         self._task: Any = None
         if layout is None:
@@ -193,6 +194,7 @@ class LayoutSupervisor:
         self._detached |= gone  # their names may still be in the last echo
         self._detached -= set(platform.hull_ids)
         self._adopt(platform, {"kind": "told", "confidence": 1.0}, told=True)
+        self._told_entry = self.log[-1]  # stamped with the next sample's time
 
     def fail_thruster(self, index: int) -> None:
         """Told: thruster ``index`` of :attr:`thruster_names` has failed."""
@@ -271,6 +273,9 @@ class LayoutSupervisor:
         :attr:`thruster_names`."""
         t0 = time.perf_counter()
         self._t = float(t)
+        if self._told_entry is not None:
+            self._told_entry["t"] = self._t
+            self._told_entry = None
         y = np.asarray(y, dtype=float).reshape(-1)
         last = self._last_cmd
         motion = [0.0, 0.0, 0.0, float(self._o[0]), float(self._o[1])]
