@@ -77,6 +77,7 @@ class HypothesisBank:
         self.C = np.zeros((0, 0, 3))
         self.oa = np.zeros((0, 2))  # each layout's antenna offset from its centre of mass
         self._hull: object = None
+        self._cache: dict[tuple[int, int], tuple] = {}
         for name in _ALL:
             setattr(self, name, np.zeros(0))
         self.k_next = data.n  # the next sample index the filters have not seen
@@ -90,18 +91,23 @@ class HypothesisBank:
         return self._keys.get(layout_key(p))
 
     def add(self, layouts: Sequence[Platform], k_from: int | None = None,
-            state: dict[str, float] | None = None) -> list[int]:
+            state: dict[str, float] | None = None, dedupe: bool = True) -> list[int]:
         """Add the layouts that are not in the bank yet, each filtered over the history
         from sample ``k_from`` (default: where the bank's filters started) to now; returns
         the indices of all given layouts. ``state`` (``r, b, P00, P01, P11`` at sample
         ``k_from``, e.g. :meth:`state` of a filter that ran until then) starts the new
-        filters instead of the measurement and the broad prior on the unmodelled moment."""
+        filters instead of the measurement and the broad prior on the unmodelled moment.
+        ``dedupe=False`` adds them even if they are there (filters of one layout from
+        several starts; they are then not found by :meth:`index`)."""
         for p in layouts:
             for h in p.hull_ids:
                 self.data.column(h)
         self._sync_columns()
         fresh: list[Platform] = []
         for p in layouts:
+            if not dedupe:
+                fresh.append(p)
+                continue
             key = layout_key(p)
             if key not in self._keys:
                 self._keys[key] = len(self.layouts) + len(fresh)
@@ -112,8 +118,7 @@ class HypothesisBank:
                 start = int(self.start.min())
             start = max(start, self.data.k0)
             h = len(fresh)
-            C = np.stack([layout_coefficients(p, self.data.ids) for p in fresh])
-            phys = np.array([yaw_physics(p, self.dt) for p in fresh]).reshape(h, 3)
+            C, phys = self._models(fresh)
             cols = {"a": phys[:, 0], "g": phys[:, 1], "kappa": phys[:, 2],
                     "nh": np.array([float(p.n_hulls) for p in fresh])}
             self._hull = fresh[0].hull
@@ -136,13 +141,33 @@ class HypothesisBank:
             self.oa = np.concatenate([self.oa, oa], axis=0)
             for name, v in sub.items():
                 setattr(self, name, np.concatenate([getattr(self, name), v]))
+        if not dedupe:
+            return list(range(len(self.layouts) - len(fresh), len(self.layouts)))
         return [self._keys[layout_key(p)] for p in layouts]
+
+    def _models(self, layouts: Sequence[Platform]) -> tuple[np.ndarray, np.ndarray]:
+        """Coefficients (H, m, 3) and ``(a, g, kappa)`` (H, 3) of ``layouts`` (cached per
+        layout object while the data's columns stay)."""
+        m = len(self.data.ids)
+        out_c, out_p = [], []
+        for p in layouts:
+            key = (id(p), m)
+            got = self._cache.get(key)
+            if got is None or got[0] is not p:
+                got = (p, layout_coefficients(p, self.data.ids), yaw_physics(p, self.dt))
+                if len(self._cache) > 4096:
+                    self._cache.clear()
+                self._cache[key] = got
+            out_c.append(got[1])
+            out_p.append(got[2])
+        return np.stack(out_c), np.array(out_p).reshape(len(layouts), 3)
 
     def keep(self, indices: Sequence[int]) -> None:
         """Drop every hypothesis but ``indices``."""
         idx = np.array(sorted(set(int(i) for i in indices)), dtype=int)
         self.layouts = [self.layouts[i] for i in idx]
-        self._keys = {layout_key(p): i for i, p in enumerate(self.layouts)}
+        new = {int(old): k for k, old in enumerate(idx)}
+        self._keys = {key: new[i] for key, i in self._keys.items() if i in new}
         self.C = self.C[idx]
         self.oa = self.oa[idx]
         for name in _ALL:

@@ -409,6 +409,8 @@ class Watch:
         self.lam = self.bank.lam
         self._states: dict[int, dict[str, float]] = {}  # the believed layout's filter by sample
         self._k_first = self._k_from + 1  # the first sample this watch filters
+        self._glr: HypothesisBank | None = None  # the GLR's filters, one set per start
+        self._dir_cache: tuple[tuple[str, ...], tuple[np.ndarray, np.ndarray]] | None = None
 
     def directions(self, names: Sequence[str], top: int = 4) -> tuple[np.ndarray, np.ndarray]:
         """``(U, S)`` over the thruster ``names``: null-space force patterns (columns of
@@ -419,6 +421,9 @@ class Watch:
         vectors of S's null-space part."""
         if not self.leaving:
             return np.zeros((len(names), 0)), np.zeros((len(names), 0))
+        key = tuple(names)
+        if self._dir_cache is not None and self._dir_cache[0] == key:
+            return self._dir_cache[1]
         pos = {n: i for i, n in enumerate(names)}
         hull = self.belief.hull
         arm_p, dirs = hull.thruster_positions, hull.thruster_directions
@@ -438,6 +443,7 @@ class Watch:
         Sn = S - Q @ (Q.T @ S)  # each column's null-space part
         U, sv, _ = np.linalg.svd(Sn, full_matrices=False)
         k = int(min(top, int(np.sum(sv > 1e-9 * max(sv.max(), 1e-12)))))
+        self._dir_cache = (key, (U[:, :k], S))
         return U[:, :k], S
 
     def state(self) -> dict[str, float] | None:
@@ -479,27 +485,43 @@ class Watch:
         return None
 
     def _departure(self, t: float, k: int) -> Finding | None:
-        starts = [s for s in range(max(k - self.window, self._k_first), k - 2) if s in self._states]
-        if not starts:
-            return None
+        """One sample of the GLR: the "left" and "stayed" models started from the
+        believed layout's state at each of the last ``window`` samples run side by side
+        in one bank (a new start each sample, the oldest dropped)."""
         layouts = [self.belief] + [p for _, p in self.leaving]
-        sc = self.bank.scores_from(layouts, starts, [self._states[s] for s in starts])
-        llr = sc["ll"][:, 1:] - sc["ll"][:, :1]  # (starts, departures)
+        L = len(layouts)
+        glr = self._glr
+        if glr is None:
+            glr = self._glr = self.opt.bank(self.data, self.dt, forget=math.inf, settle=1)
+        glr.update()
+        if len(glr) and glr.start.min() < k - self.window:
+            glr.keep(np.flatnonzero(glr.start >= k - self.window))
+        glr.add(layouts, k_from=k, state=self._states[k], dedupe=False)
+        S = len(glr) // L
+        if S < 2:
+            return None
+        ll = glr.ll.reshape(S, L)
+        cnt = glr.cnt.reshape(S, L)
+        nis = glr.nis.reshape(S, L)
+        starts = glr.start.reshape(S, L)[:, 0].astype(int)
+        use = starts <= k - 3  # at least three samples since that start
+        if not use.any():
+            return None
+        ll, cnt, nis, starts = ll[use], cnt[use], nis[use], starts[use]
+        llr = ll[:, 1:] - ll[:, :1]  # (starts, departures)
         best = np.argmax(llr, axis=0)
         self.score = llr[best, np.arange(llr.shape[1])]
         j = int(np.argmax(self.score))
         if self.score[j] < math.log(self.opt.confidence / (1.0 - self.opt.confidence)):
             return None
         row = int(best[j])
-        ll = sc["ll"][row]
-        post = np.exp(ll - ll.max())
+        post = np.exp(ll[row] - ll[row].max())
         post /= post.sum()
-        K = float(sc["cnt"][row, j + 1])
-        nis = float(sc["nis"][row, j + 1]) / max(K, 1.0)
-        if post[j + 1] < self.opt.confidence or not _nis_ok(nis, K, 3.5):
+        K = float(cnt[row, j + 1])
+        if post[j + 1] < self.opt.confidence or not _nis_ok(float(nis[row, j + 1]) / max(K, 1.0), K, 3.5):
             return None
         hid, lay = self.leaving[j]
-        s0 = starts[row]
+        s0 = int(starts[row])
         since = float(self.data.t[s0 - self.data.k0]) if s0 >= self.data.k0 else self.t0
         alts = [(layouts[i], float(post[i])) for i in np.argsort(-post)
                 if i != j + 1 and (post[i] >= 1e-3 or equivalent(layouts[i], lay))][:8]
