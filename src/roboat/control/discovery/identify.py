@@ -24,7 +24,7 @@ from ...model.platform import Platform
 from .bank import HypothesisBank, layout_key
 from .layout import canonical_cells, equivalent, latch_candidates, unlatch_candidates
 from .offsets import OffsetLS, neighbours, propose
-from .yaw import YawData, cm_velocity_step
+from .yaw import YawData, cm_velocity_step, layout_coefficients, yaw_physics
 
 __all__ = ["DiscoveryOptions", "Finding", "FromMotion", "NewHulls", "Watch"]
 
@@ -218,6 +218,7 @@ class FromMotion:
         self._rng = np.random.default_rng(len(self.ids) + int(1000 * t0))
         self._uv: tuple[float, float] | None = None  # surge, sway of the CM (layout-free)
         self._checked: set[tuple] = set()  # layouts whose two-move neighbourhood was scored
+        self._munk: list[float] = []  # u v of the centre of mass per sample (layout-free)
         if len(self.ids) == 1:
             self.bank.add([Platform([(0, 0)], hull=hull, hull_ids=self.ids)], k_from=self.k0)  # type: ignore[arg-type]
 
@@ -255,27 +256,74 @@ class FromMotion:
             self.bank.add(list(missing.values()), k_from=self.k0)
         return self.bank.best()
 
-    def _two_moves_checked(self, i: int, margin: float = 3.0) -> bool:
-        """Before a layout is reported: score every layout two moves from it on the data
-        so far (a scratch bank), put those nearly as likely into the bank, and say whether
-        it is still the best (a local search stops at the first hill)."""
+    def open_loop_fits(self, layout: Platform, sigmas: float = 2.5) -> bool:
+        """Does ``layout`` simulate the yaw rate from the thrust alone (output error: its
+        own yaw dynamics from a fitted start value and constant unmodelled moment), over
+        all the data so far, to within the sensor noise? The filters forgive a wrong
+        layout a little at every sample; this does not."""
+        z, _, q = self.data.window(self.k0, self.data.n)
+        K = z.shape[0]
+        if K < 10 or len(self._munk) < K:
+            return False
+        C = layout_coefficients(layout, self.data.ids)
+        a, g, kap = yaw_physics(layout, self.dt)
+        drive = g * (np.einsum("mj,kmj->k", C, q) + kap * np.asarray(self._munk[-K:]))
+        forced, unit, ak = np.zeros(K), np.zeros(K), np.ones(K)
+        for k in range(1, K):
+            forced[k] = a * forced[k - 1] + drive[k]
+            unit[k] = a * unit[k - 1] + g
+            ak[k] = ak[k - 1] * a
+        ok = np.isfinite(z)
+        A = np.vstack([ak, unit]).T[ok]
+        y = (z - forced)[ok]
+        th, *_ = np.linalg.lstsq(A, y, rcond=None)
+        n = int(ok.sum()) - 2
+        rss = float(np.sum((y - A @ th) ** 2))
+        return n > 0 and rss / n < self.opt.yaw_rate_std ** 2 * (1.0 + sigmas * math.sqrt(2.0 / n))
+
+    def _wider_search(self, i: int, margin: float = 3.0, hops: int = 600,
+                      climbs: int = 8) -> bool:
+        """Before a layout is reported, look beyond the hill the local search stopped on:
+        score (in a scratch bank, on the data so far) every layout two moves from it and
+        ``hops`` layouts two to five random moves away, climb from the ``climbs`` best of
+        those, put whatever is nearly as likely into the bank, and say whether the layout
+        is still the best."""
         best = self.bank.layouts[i]
         key = layout_key(best)
         if key in self._checked:
             return True
+        self._checked.add(key)
+        ll_best = float(self.bank.ll[i])
         first = {layout_key(q): q for q in neighbours(best)}
-        second: dict[tuple, Platform] = dict(first)
+        pool: dict[tuple, Platform] = dict(first)
         for q in first.values():
             for r in neighbours(q):
-                second.setdefault(layout_key(r), r)
-        fresh = [q for k_, q in second.items() if k_ != key and self.bank.index(q) is None]
-        if fresh:
-            scratch = self.opt.bank(self.data, self.dt)
-            scratch.add(fresh, k_from=self.k0)
-            good = [q for q, ll in zip(scratch.layouts, scratch.ll) if ll >= self.bank.ll[i] - margin]
-            if good:
-                self.bank.add(good, k_from=self.k0)
-        self._checked.add(key)
+                pool.setdefault(layout_key(r), r)
+        firsts = list(first.values())
+        for _ in range(hops if firsts else 0):  # basin hopping
+            q = firsts[int(self._rng.integers(len(firsts)))]
+            for _ in range(int(self._rng.integers(1, 5))):
+                nb = neighbours(q)
+                if not nb:
+                    break
+                q = nb[int(self._rng.integers(len(nb)))]
+            pool.setdefault(layout_key(q), q)
+        pool.pop(key, None)
+        scratch = self.opt.bank(self.data, self.dt)
+        scratch.add([q for k_, q in pool.items() if self.bank.index(q) is None], k_from=self.k0)
+        for _ in range(2):  # climb from the best hops
+            if not len(scratch):
+                break
+            top = np.argsort(-scratch.ll)[:climbs]
+            more = [r for j in top for r in neighbours(scratch.layouts[j])
+                    if scratch.index(r) is None and self.bank.index(r) is None
+                    and layout_key(r) != key]
+            if not more:
+                break
+            scratch.add(more, k_from=self.k0)
+        good = [q for q, ll in zip(scratch.layouts, scratch.ll) if ll >= ll_best - margin]
+        if good:
+            self.bank.add(good, k_from=self.k0)
         return self.bank.best()[0] == self.bank.index(best)
 
     def update(self, t: float) -> Finding | None:
@@ -292,7 +340,8 @@ class FromMotion:
         u1, v1 = cm_velocity_step(np.float64(u0), np.float64(v0), np.float64(r), -qk[:, 1].sum(),
                                   qk[:, 0].sum(), np.float64(len(self.ids)), self.hull, self.dt)  # type: ignore[arg-type]
         self._uv = (float(u1), float(v1))
-        self.ls.update(qk, 0.5 * (u0 * v0 + u1 * v1), float(z[0]))
+        self._munk.append(0.5 * (u0 * v0 + u1 * v1))
+        self.ls.update(qk, self._munk[-1], float(z[0]))
         self.bank.update()
         self._since_propose += 1
         every = 5 if len(self.bank) and self.bank.best()[1] > 0.9 else 2
@@ -317,7 +366,10 @@ class FromMotion:
         n = self._persist(layout_key(self.bank.layouts[i]) if ok else None)
         if n < self.opt.persist:
             return None
-        if not self._two_moves_checked(i):  # a better layout two moves away: keep looking
+        if not self.open_loop_fits(self.bank.layouts[i]):
+            self._persist(None)
+            return None
+        if not self._wider_search(i):  # a better layout further away: keep looking
             self._persist(None)
             return None
         return Finding("identified", self.bank.layouts[i], pb, t, self.t0,
