@@ -208,3 +208,29 @@ def test_cli_discover(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
     assert not json.loads(capsys.readouterr().out)["found"]
     assert main(["discover", str(tmp_path / "missing.toml")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_a_layout_that_stops_fitting_is_reidentified_allowing_for_hulls_that_left(monkeypatch) -> None:
+    """Without the watch probe a hull that leaves during steady tracking changes nothing
+    measurable; once the layout is questioned (here: forced), re-identification from
+    motion finds the hulls that are still attached (the departed one keeps echoing)."""
+    import roboat.control.discovery.identify as ident
+
+    orig = ident.Watch.update
+    fired = []
+
+    def update(self, t):  # noqa: ANN001 - the watch calls the layout into question at 10 s
+        out = orig(self, t)
+        if t >= 10.0 and not fired:
+            fired.append(t)
+            return "misfit"
+        return out
+
+    monkeypatch.setattr(ident.Watch, "update", update)
+    r = simulate(_sc(duration=25.0, platform={"shape": "L3"},
+                     discovery={"start": "told", "watch": 0.0},
+                     events=[{"t": 5.0, "kind": "unlatch", "hull": 2, "known": False}]))
+    assert not _findings(r, "unlatched")  # invisible without the probe
+    found = _findings(r, "identified")
+    assert found and found[0]["cells"] == {0: [0, 0], 1: [1, 0]}  # measured: 4.6 s after
+    assert r.meta["discovery"]["detached"] == [2]

@@ -261,13 +261,24 @@ class FromMotion:
         own yaw dynamics from a fitted start value and constant unmodelled moment), over
         all the data so far, to within the sensor noise? The filters forgive a wrong
         layout a little at every sample; this does not."""
-        z, _, q = self.data.window(self.k0, self.data.n)
+        z, w, q = self.data.window(self.k0, self.data.n)
         K = z.shape[0]
-        if K < 10 or len(self._munk) < K:
+        if K < 10:
             return False
         C = layout_coefficients(layout, self.data.ids)
         a, g, kap = yaw_physics(layout, self.dt)
-        drive = g * (np.einsum("mj,kmj->k", C, q) + kap * np.asarray(self._munk[-K:]))
+        incl = C[:, 2]  # its own hulls' thrust drives its centre of mass
+        fx, fy = -(q[:, :, 1] @ incl), q[:, :, 0] @ incl
+        uv = np.zeros(K)
+        u, v = float(w[0, 0]), float(w[0, 1])
+        nh = np.float64(layout.n_hulls)
+        for k in range(1, K):
+            rr = float(z[k - 1]) if math.isfinite(z[k - 1]) else 0.0
+            u1, v1 = cm_velocity_step(np.float64(u), np.float64(v), np.float64(rr), fx[k], fy[k],
+                                      nh, layout.hull, self.dt)  # type: ignore[arg-type]
+            uv[k] = 0.5 * (u * v + float(u1) * float(v1))
+            u, v = float(u1), float(v1)
+        drive = g * (np.einsum("mj,kmj->k", C, q) + kap * uv)
         forced, unit, ak = np.zeros(K), np.zeros(K), np.ones(K)
         for k in range(1, K):
             forced[k] = a * forced[k - 1] + drive[k]
@@ -463,6 +474,7 @@ class Watch:
         self._k_first = self._k_from + 1  # the first sample this watch filters
         self._glr: HypothesisBank | None = None  # the GLR's filters, one set per start
         self._dir_cache: tuple[tuple[str, ...], tuple[np.ndarray, np.ndarray]] | None = None
+        self._persist = _Persist()
 
     def directions(self, names: Sequence[str], top: int = 4) -> tuple[np.ndarray, np.ndarray]:
         """``(U, S)`` over the thruster ``names``: null-space force patterns (columns of
@@ -565,12 +577,21 @@ class Watch:
         self.score = llr[best, np.arange(llr.shape[1])]
         j = int(np.argmax(self.score))
         if self.score[j] < math.log(self.opt.confidence / (1.0 - self.opt.confidence)):
+            self._persist(None)
             return None
         row = int(best[j])
         post = np.exp(ll[row] - ll[row].max())
         post /= post.sum()
         K = float(cnt[row, j + 1])
-        if post[j + 1] < self.opt.confidence or not _nis_ok(float(nis[row, j + 1]) / max(K, 1.0), K, 3.5):
+        logit = math.log(self.opt.confidence / (1.0 - self.opt.confidence))
+        mean_nis = float(nis[row, j + 1]) / max(K, 1.0)
+        # a few samples of unlucky noise may spoil the fit of the right model: forgiven
+        # when the evidence against every other model is overwhelming
+        fits = _nis_ok(mean_nis, K, 3.5) or (self.score[j] >= 3 * logit and _nis_ok(mean_nis, K, 7.0))
+        if post[j + 1] < self.opt.confidence or not fits:
+            self._persist(None)
+            return None
+        if self._persist((j,)) < 2:  # the same departure on two samples running
             return None
         hid, lay = self.leaving[j]
         s0 = int(starts[row])
