@@ -494,9 +494,11 @@ class LBNMPC:
         return {"native": int(self.counters[_NATIVE]), "python": int(self.counters[_PYTHON])}
 
     # ------------------------------------------------------------------ reconfiguration
-    def set_platform(self, platform: Platform) -> None:
+    def set_platform(self, platform: Platform, parameters: Sequence[float] | None = None) -> None:
         """The platform changed (a hull latched or unlatched): new ``B`` and thruster
-        limits for coordination. The model is not told the new alpha: the NMHE learns it."""
+        limits for coordination. The model is not told the new alpha: the NMHE learns it,
+        from ``parameters`` if given (e.g. the values before a change that was noticed only
+        later: the estimator has been fitting the wrong platform since)."""
         delta = platform.cm - self.platform.cm  # the CM moves in the body frame
         self.platform = platform
         self.allocator = Allocator(platform.B, -platform.f_max, platform.f_max)
@@ -522,6 +524,8 @@ class LBNMPC:
             # initial one (the carried-forward arrival cost would hold the old values;
             # measured, L3 unlatching a hull at 30 s: recovery 6.6 -> 5.0 s)
             var = np.diag(self.mhe.arrival_covariance)[6:].copy()
+            if parameters is not None:
+                self.mhe.set_parameters(parameters)
             self.mhe.reset_parameter_prior(np.maximum(var, self._param_var0))
 
     def fail_thruster(self, index: int) -> None:

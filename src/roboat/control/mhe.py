@@ -390,6 +390,22 @@ class NMHE(GatedEstimator):
         W = self.solver.p0[nz:nz + nz * nz].reshape(nz, nz)
         return np.linalg.inv(W.T @ W)
 
+    def set_parameters(self, p: Sequence[float]) -> None:
+        """Continue from the parameter values ``p`` (over the whole window and as the
+        arrival prior's mean), e.g. the values before an unnoticed change of the platform
+        that fitting the wrong model since has spoilt. Takes effect at once."""
+        s = self.solver
+        s.iterate()
+        nz = self.nz
+        pp = np.asarray(p, dtype=float).reshape(-1)
+        if pp.shape[0] != nz - 6 or not np.all(np.isfinite(pp)):
+            raise ValueError(f"parameters must be {nz - 6} finite numbers (got {p!r})")
+        lo, hi = self.parameter_bounds
+        pp = np.clip(pp, lo, hi)
+        s.x[:, 6:nz] = pp
+        s.p0[6:nz] = pp
+        s.prepare()
+
     def reset_parameter_prior(self, variance: Sequence[float] | None = None) -> None:
         """Forget what was learned about the parameters (the platform changed): their
         arrival variance returns to ``variance`` (default: the initial one) and their
