@@ -395,6 +395,7 @@ class LBNMPC:
         self._advance = False   # whether that sample was the planned one
         self._skipped = 0       # samples skipped before this one (on the plan's clock)
         self._restart_params: np.ndarray | None = None  # learned parameters kept over a restart
+        self._restart_velocity: list[float] | None = None  # the velocity to restart with
         self._prepared_next = False  # prepare() done since the last feedback
         self._reference_changed = False
         self._unplanned_run = 0
@@ -652,10 +653,12 @@ class LBNMPC:
         self._anchor, self._k, self._skipped = t, 0, 0
         return _NEW_PLAN, t
 
-    def reset(self, keep_learned: bool = True) -> None:
+    def reset(self, keep_learned: bool = True, velocity: Sequence[float] | None = None) -> None:
         """Forget the estimator's window and the plan: the next sample starts afresh from
         its measurement (after an interruption of the data, say), with the learned
-        parameters kept (or ``alpha0`` with ``keep_learned=False``)."""
+        parameters kept (or ``alpha0`` with ``keep_learned=False``), at rest or moving
+        with the body ``velocity`` [u, v, r] when it is known."""
+        self._restart_velocity = None if velocity is None else [float(v) for v in velocity]
         if self._started and keep_learned:
             self._restart_params = self.mhe.p_hat
         self._started = False
@@ -908,9 +911,16 @@ class LBNMPC:
         if not np.isfinite(ym[3]):
             ym[3] = 0.0
         p0, self._restart_params = self._restart_params, None
-        self.mhe.initialize(ym, p0)
+        nu, self._restart_velocity = getattr(self, "_restart_velocity", None), None
+        if nu is None:
+            self.mhe.initialize(ym, p0)
+        else:  # (an estimator that cannot start moving starts at rest)
+            try:
+                self.mhe.initialize(ym, p0, nu)
+            except TypeError:
+                self.mhe.initialize(ym, p0)
         xr = self.reference.sample(t, self.mpc.N, self.dt)
-        x0 = np.array([ym[0], ym[1], ym[2], 0.0, 0.0, ym[3]])
+        x0 = np.array([ym[0], ym[1], ym[2], 0.0, 0.0, ym[3]] if nu is None else [ym[0], ym[1], ym[2], *nu])
         self.mpc.initialize(x0, self.mhe.p_init if p0 is None else p0, xr)
         self._anchor, self._k = float(t), 0
         self._reference_changed = False

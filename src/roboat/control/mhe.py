@@ -239,13 +239,16 @@ class NMHE(GatedEstimator):
         """Current parameter estimate."""
         return self.solver.x[-1, 6:].copy()
 
-    def initialize(self, y: np.ndarray, p: Sequence[float] | None = None) -> None:
-        """Start the window from one measurement ``y = [E, N, psi, r]`` at rest."""
+    def initialize(self, y: np.ndarray, p: Sequence[float] | None = None,
+                   nu: Sequence[float] | None = None) -> None:
+        """Start the window from one measurement ``y = [E, N, psi, r]`` at rest (or moving
+        with the body velocity ``nu = [u, v, r]`` when it is known)."""
         y = np.asarray(y, dtype=float)
         s = self.solver
         s.discard_pending()
         pp = self.p_init if p is None else np.asarray(p, float)
-        z0 = np.concatenate([[y[0], y[1], y[2], 0.0, 0.0, 0.0], pp])
+        vel = [0.0, 0.0, 0.0] if nu is None else [float(v) for v in nu]
+        z0 = np.concatenate([[y[0], y[1], y[2], *vel], pp])
         s.x[:] = z0
         s.u[:] = 0.0
         s.p[:] = 0.0
