@@ -91,13 +91,15 @@ class HypothesisBank:
         return self._keys.get(layout_key(p))
 
     def add(self, layouts: Sequence[Platform], k_from: int | None = None,
-            state: dict[str, float] | None = None, dedupe: bool = True) -> list[int]:
+            state: dict[str, float] | None = None, dedupe: bool = True,
+            velocity: tuple[float, float] | None = None) -> list[int]:
         """Add the layouts that are not in the bank yet, each filtered over the history
         from sample ``k_from`` (default: where the bank's filters started) to now; returns
         the indices of all given layouts. ``state`` (``r, b, P00, P01, P11`` at sample
         ``k_from``, e.g. :meth:`state` of a filter that ran until then) starts the new
         filters instead of the measurement and the broad prior on the unmodelled moment.
-        ``dedupe=False`` adds them even if they are there (filters of one layout from
+        ``velocity`` (surge, sway of the centre of mass at ``k_from``) starts their
+        translation instead of the stored estimate. ``dedupe=False`` adds them even if they are there (filters of one layout from
         several starts; they are then not found by :meth:`index`)."""
         for p in layouts:
             for h in p.hull_ids:
@@ -130,7 +132,9 @@ class HypothesisBank:
             a = self.data.antenna
             oa = np.array([p.hull_offsets[p.index_of(a)] if a in p.hull_ids else (0.0, 0.0)
                            for p in fresh]).reshape(h, 2)
-            if state is None:  # the controller's velocity estimate, moved to each layout's CM
+            if velocity is not None:
+                sub["u"], sub["v"] = np.full(h, float(velocity[0])), np.full(h, float(velocity[1]))
+            elif state is None:  # the controller's velocity estimate, moved to each layout's CM
                 m0 = self.data.window(start, start + 1)[1]
                 if m0.shape[0]:
                     uv = munk_velocity(m0, oa)

@@ -68,7 +68,9 @@ class DiscoveryOptions:
         Seconds of data before a layout is reported from motion.
     hedge : bool
         While a change is being confirmed, let the controller track the expected centre
-        of mass (told as the believed layout moved there) rather than the old one.
+        of mass (told as the believed layout moved there) rather than the old one. Off by
+        default: every such call restarts the controller's parameter learning
+        (``LBNMPC.set_platform``), which costs more than the hedge gains (measured).
     yaw_rate_std : float
         Yaw-rate measurement sigma (rad/s) the models assume (the sensor's).
     model_std : float
@@ -83,7 +85,7 @@ class DiscoveryOptions:
     confidence: float = 0.999
     persist: int = 5
     min_time: float = 2.0
-    hedge: bool = True
+    hedge: bool = False
     yaw_rate_std: float = 0.01
     model_std: float = 0.002
 
@@ -204,7 +206,7 @@ class FromMotion:
 
     def __init__(self, data: YawData, ids: Sequence[int], hull: object, dt: float,
                  options: DiscoveryOptions, t0: float, may_leave: bool = False,
-                 keep: Sequence[int] = ()):
+                 keep: Sequence[int] = (), velocity: tuple[float, float] | None = None):
         self.data, self.opt, self.dt, self.t0 = data, options, float(dt), float(t0)
         self.may_leave, self.keep = bool(may_leave), tuple(keep)
         self.ids = sorted(int(h) for h in ids)
@@ -212,11 +214,11 @@ class FromMotion:
         self.k0 = data.n  # the first sample this identification uses
         self.cols = [data.column(h) for h in self.ids]
         self.ls = OffsetLS(self.ids, hull, dt)  # type: ignore[arg-type]
-        self.bank = options.bank(data, dt)
+        self.bank = options.bank(data, dt, settle=10)  # (the velocity's start value forgotten)
         self._persist = _Persist()
         self._since_propose = 0
         self._rng = np.random.default_rng(len(self.ids) + int(1000 * t0))
-        self._uv: tuple[float, float] | None = None  # surge, sway of the CM (layout-free)
+        self._uv: tuple[float, float] | None = velocity  # surge, sway of the CM (layout-free)
         self._checked: set[tuple] = set()  # layouts whose two-move neighbourhood was scored
         self._munk: list[float] = []  # u v of the centre of mass per sample (layout-free)
         if len(self.ids) == 1:
@@ -226,6 +228,11 @@ class FromMotion:
         """``(U, S)`` like :meth:`NewHulls.directions`: force patterns that tell the most
         likely layout from the next ones (empty before there are two)."""
         return _discriminating(self.bank, names, top)
+
+    @property
+    def velocity(self) -> tuple[float, float] | None:
+        """The centre of mass's surge and sway now (all of :attr:`ids` attached)."""
+        return self._uv
 
     @property
     def best(self) -> tuple[Platform | None, float]:
@@ -256,11 +263,11 @@ class FromMotion:
             self.bank.add(list(missing.values()), k_from=self.k0)
         return self.bank.best()
 
-    def open_loop_fits(self, layout: Platform, sigmas: float = 2.5) -> bool:
+    def open_loop_fits(self, layout: Platform, sigmas: float = 2.5, skip: int = 10) -> bool:
         """Does ``layout`` simulate the yaw rate from the thrust alone (output error: its
         own yaw dynamics from a fitted start value and constant unmodelled moment), over
-        all the data so far, to within the sensor noise? The filters forgive a wrong
-        layout a little at every sample; this does not."""
+        all the data so far but the first ``skip`` samples, to within the sensor noise? The
+        filters forgive a wrong layout a little at every sample; this does not."""
         z, w, q = self.data.window(self.k0, self.data.n)
         K = z.shape[0]
         if K < 10:
@@ -285,6 +292,7 @@ class FromMotion:
             unit[k] = a * unit[k - 1] + g
             ak[k] = ak[k - 1] * a
         ok = np.isfinite(z)
+        ok[:min(skip, K - 10)] = False  # (the start value of the velocity is still being forgotten)
         A = np.vstack([ak, unit]).T[ok]
         y = (z - forced)[ok]
         th, *_ = np.linalg.lstsq(A, y, rcond=None)
@@ -372,8 +380,7 @@ class FromMotion:
         if not len(self.bank):
             return None
         i, pb = self._closure()
-        ok = (pb >= self.opt.confidence and _fits(self.bank, i, 3.0) and t - self.t0 >= self.opt.min_time
-              and _nis_ok(float(self.bank.mean_nis()[i]), float(self.bank.cnt[i]), 2.5))
+        ok = pb >= self.opt.confidence and _fits(self.bank, i, 3.0) and t - self.t0 >= self.opt.min_time
         n = self._persist(layout_key(self.bank.layouts[i]) if ok else None)
         if n < self.opt.persist:
             return None
@@ -458,7 +465,8 @@ class Watch:
 
     def __init__(self, data: YawData, belief: Platform, keep: Sequence[int], dt: float,
                  options: DiscoveryOptions, t0: float, misfit_window: float = 6.0,
-                 window: float = 3.0, k_from: int | None = None):
+                 window: float = 3.0, k_from: int | None = None,
+                 velocity: tuple[float, float] | None = None):
         self.data, self.opt, self.dt, self.t0 = data, options, float(dt), float(t0)
         self.belief = belief
         self.leaving = unlatch_candidates(belief, keep)
@@ -472,6 +480,7 @@ class Watch:
         self.lam = self.bank.lam
         self._states: dict[int, dict[str, float]] = {}  # the believed layout's filter by sample
         self._k_first = self._k_from + 1  # the first sample this watch filters
+        self._velocity = velocity  # the centre of mass's surge and sway at the start, if known
         self._glr: HypothesisBank | None = None  # the GLR's filters, one set per start
         self._dir_cache: tuple[tuple[str, ...], tuple[np.ndarray, np.ndarray]] | None = None
         self._persist = _Persist()
@@ -531,7 +540,7 @@ class Watch:
         if not len(self.bank):
             if k < self._k_from:
                 return None
-            self.bank.add([self.belief], k_from=self._k_from)
+            self.bank.add([self.belief], k_from=self._k_from, velocity=self._velocity)
         self.bank.update()
         self._states[k] = self.bank.state(0)
         self._states.pop(k - self.window - 2, None)

@@ -33,7 +33,7 @@ from ..allocation import Allocator
 from ..command import Command
 from .identify import DiscoveryOptions, Finding, FromMotion, NewHulls, Watch
 from .layout import canonical_cells
-from .yaw import YawData, hull_wrenches
+from .yaw import YawData, cm_velocity_step, hull_wrenches, layout_coefficients, munk_velocity
 
 __all__ = ["LayoutSupervisor", "guess_platform"]
 
@@ -119,6 +119,7 @@ class LayoutSupervisor:
         self._t = 0.0
         self._hedge = np.zeros(2)  # the tracked point's offset from the belief's CM
         self._told_entry: dict[str, Any] | None = None
+        self._params: list[tuple[float, np.ndarray]] = []
         self.phase = "confident"
         self._task: Any = None
         if layout is None:
@@ -214,41 +215,114 @@ class LayoutSupervisor:
                         may_leave: bool = False) -> None:
         self.phase = "identify"
         self._task = FromMotion(self.data, ids, self.hull, self.dt, self.opt, t,
-                                may_leave=may_leave, keep=[self.antenna])
+                                may_leave=may_leave, keep=[self.antenna],
+                                velocity=self._uv_now(self.belief))
         if hasattr(self.inner, "allocator"):
             a = self.inner.allocator
             self.inner.allocator = Allocator(_agnostic_B(self.belief), a.f_min, a.f_max)
         self._note(t, "identify", reason)
 
-    def _begin_watch(self, t: float, told: bool = False) -> None:
+    def _begin_watch(self, t: float, told: bool = False,
+                     velocity: tuple[float, float] | None = None) -> None:
         self.phase = "confident"
         self._task = Watch(self.data, self.belief, [self.antenna], self.dt, self.opt, t,
-                           k_from=self.data.n if told else None)
+                           k_from=self.data.n if told else None, velocity=velocity)
 
     def _note(self, t: float, kind: str, text: str, **extra: Any) -> None:
         self.log.append({"t": float(t), "kind": kind, "description": text, **extra})
 
-    def _tell(self, platform: Platform) -> None:
-        """``controller.set_platform(platform)``, then the failed thrusters again."""
-        self.inner.set_platform(platform)
+    def _tell(self, platform: Platform, parameters: np.ndarray | None = None) -> None:
+        """``controller.set_platform(platform)`` (continuing from learned ``parameters``
+        when given and the controller takes them), then the failed thrusters again."""
+        if parameters is not None:
+            try:
+                self.inner.set_platform(platform, parameters=parameters)
+            except TypeError:  # a controller without the argument
+                self.inner.set_platform(platform)
+        else:
+            self.inner.set_platform(platform)
         names = platform.thruster_names
         if hasattr(self.inner, "fail_thruster"):
             for n in sorted(self._failed & set(names)):
                 self.inner.fail_thruster(names.index(n))
 
-    def _adopt(self, layout: Platform, why: dict[str, Any], told: bool = False) -> None:
-        """Tell the controller ``layout``, placed with the antenna hull where it was."""
+    def _adopt(self, layout: Platform, why: dict[str, Any], told: bool = False,
+               since: float | None = None, restart: bool = False) -> None:
+        """Tell the controller ``layout``, placed with the antenna hull where it was; a
+        change found late (``since`` its start) restores the parameters learned before it
+        (since then the estimator has been fitting the wrong platform), and ``restart``
+        also restarts the controller's estimator from the next measurement (its window
+        holds thrust that moved a hull no longer there)."""
         k = layout.index_of(self.antenna)
         shift = self._ant_frame - (layout.hull_centres[k] - np.array(layout.origin))
         placed = layout.placed(shift)
-        self._tell(placed)
+        before = None
+        if why.get("kind") == "identified":  # the layout gives the model's parameters
+            before = self._oracle(placed)
+        elif since is not None:
+            older = [p for t_, p in self._params if t_ < since - 0.5 * self.dt]
+            before = older[-1] if older else (self._params[0][1] if self._params else None)
+        self._tell(placed, before)
+        if restart and callable(getattr(self.inner, "reset", None)):
+            nu = self._cm_velocity(placed, window=40)
+            try:
+                self.inner.reset(keep_learned=True, velocity=nu)
+            except TypeError:  # a controller that restarts at rest only
+                self.inner.reset(keep_learned=True)
         self.belief = placed
         self._hedge = np.zeros(2)
         self._o = np.array(placed.hull_offsets[k])
         cells = {h: list(c) for h, c in sorted(canonical_cells(placed).items())}
         self._note(self._t, why.get("kind", "adopt"), why.get("description", f"layout {cells}"),
                    cells=cells, confidence=float(why.get("confidence", 1.0)))
-        self._begin_watch(self._t, told=told)
+        self._begin_watch(self._t, told=told, velocity=None if told else self._uv_now(placed))
+
+    def _cm_velocity(self, layout: Platform, window: int = 40) -> list[float] | None:
+        """Surge, sway and yaw rate of ``layout``'s centre of mass now: the layout-free
+        translation equations (:mod:`.yaw`) integrated over the last ``window`` samples of
+        its hulls' thrust, from the controller's estimate moved to that centre (forgotten
+        in a second or two), and the measured yaw rate."""
+        data = self.data
+        k0 = max(data.k0, data.n - window)
+        z, w, q = data.window(k0, data.n)
+        if z.shape[0] < 2:
+            return None
+        k = layout.index_of(self.antenna)
+        u0, v0 = munk_velocity(w[:1], np.array([layout.hull_offsets[k]]))
+        u, v = float(u0[0, 0]), float(v0[0, 0])
+        C = layout_coefficients(layout, data.ids)
+        incl = C[:, 2]
+        fx, fy = -(q[:, :, 1] @ incl), q[:, :, 0] @ incl
+        for i in range(1, z.shape[0]):
+            rr = float(z[i - 1]) if math.isfinite(z[i - 1]) else 0.0
+            u1, v1 = cm_velocity_step(np.float64(u), np.float64(v), np.float64(rr), fx[i], fy[i],
+                                      np.float64(layout.n_hulls), layout.hull, self.dt)  # type: ignore[arg-type]
+            u, v = float(u1), float(v1)
+        r = float(z[-1]) if math.isfinite(z[-1]) else 0.0
+        return [u, v, r] if math.isfinite(u) and math.isfinite(v) else None
+
+    def _uv_now(self, layout: Platform) -> tuple[float, float] | None:
+        """(surge, sway) of ``layout``'s centre of mass now, if there is data."""
+        nu = self._cm_velocity(layout) if self.data.n > 2 else None
+        return None if nu is None else (nu[0], nu[1])
+
+    def _oracle(self, layout: Platform) -> np.ndarray | None:
+        """The controller's learned parameters that ``layout`` implies, when its model has
+        such values (``learn = "gains"`` or ``"mass_damping"``: exact for identical hulls);
+        a learned current is kept as estimated. None otherwise."""
+        pset = getattr(getattr(self.inner, "mhe", None), "pset", None)
+        last = self._params[-1][1] if self._params else None
+        if pset is None or last is None:
+            return None
+        from ..lbnmpc import oracle_parameters
+
+        try:
+            p = oracle_parameters(layout, pset.name)
+        except (ValueError, KeyError):
+            return None
+        if last.shape[0] == p.shape[0] + 2:  # (the learned current)
+            p = np.concatenate([p, last[-2:]])
+        return p if last.shape[0] == p.shape[0] else None
 
     def _hedge_cm(self) -> None:
         """Track the expected centre of mass while a change is being confirmed: the
@@ -295,6 +369,10 @@ class LayoutSupervisor:
         if not isinstance(cmd, Command):
             cmd = Command(forces=np.asarray(cmd, dtype=float))
         self._last_cmd = cmd
+        if cmd.alpha is not None:  # what was learned, by time (to restore after a late find)
+            self._params.append((self._t, np.array(cmd.alpha, dtype=float)))
+            if len(self._params) > 200:
+                del self._params[:100]
         forces = self._forces(cmd)
         timing = dict(cmd.timing)
         timing["discovery"] = time.perf_counter() - t0 - timing.get("total", 0.0)
@@ -375,7 +453,8 @@ class LayoutSupervisor:
         self.findings.append(found)
         alts = [{h: list(c) for h, c in sorted(canonical_cells(p).items())} for p, _ in found.alternatives]
         self._adopt(found.layout, {"kind": found.kind, "confidence": found.confidence,
-                                   "description": found.describe()})
+                                   "description": found.describe()},
+                    since=found.since, restart=found.kind in ("unlatched", "identified"))
         self.log[-1].update(since=found.since, hull=found.hull, alternatives=alts)
 
     # ------------------------------------------------------------------ forces
