@@ -525,9 +525,9 @@ class LBNMPC:
             # initial one (the carried-forward arrival cost would hold the old values;
             # measured, L3 unlatching a hull at 30 s: recovery 6.6 -> 5.0 s)
             var = np.diag(self.mhe.arrival_covariance)[6:].copy()
-            if parameters is not None:
-                self.mhe.set_parameters(parameters)
             self.mhe.reset_parameter_prior(np.maximum(var, self._param_var0))
+            if parameters is not None:  # (after the reset: its covariance is of the old values)
+                self.mhe.set_parameters(parameters)
 
     def fail_thruster(self, index: int) -> None:
         """Thruster ``index`` (0-based over the platform) is known to have failed: it is

@@ -234,12 +234,18 @@ class LayoutSupervisor:
     def _tell(self, platform: Platform, parameters: np.ndarray | None = None) -> None:
         """``controller.set_platform(platform)`` (continuing from learned ``parameters``
         when given and the controller takes them), then the failed thrusters again."""
-        if parameters is not None:
-            try:
-                self.inner.set_platform(platform, parameters=parameters)
-            except TypeError:  # a controller without the argument
+        try:
+            if parameters is not None:
+                try:
+                    self.inner.set_platform(platform, parameters=parameters)
+                except TypeError:  # a controller without the argument
+                    self.inner.set_platform(platform)
+            else:
                 self.inner.set_platform(platform)
-        else:
+        except np.linalg.LinAlgError as exc:  # the estimator's state is broken: start it again
+            self._note(self._t, "restart", f"the controller's estimator failed ({exc}): restarted")
+            if callable(getattr(self.inner, "reset", None)):
+                self.inner.reset(keep_learned=False)
             self.inner.set_platform(platform)
         names = platform.thruster_names
         if hasattr(self.inner, "fail_thruster"):
@@ -320,8 +326,12 @@ class LayoutSupervisor:
             p = oracle_parameters(layout, pset.name)
         except (ValueError, KeyError):
             return None
-        if last.shape[0] == p.shape[0] + 2:  # (the learned current)
-            p = np.concatenate([p, last[-2:]])
+        if last.shape[0] == p.shape[0] + 2:  # the learned current: as before the question
+            # (learning it through the excitation, unknown to the model, spoils it)
+            task = self._task
+            t0 = getattr(task, "t0", self._t)
+            older = [q for t_, q in self._params if t_ < t0 - 0.5 * self.dt]
+            p = np.concatenate([p, (older[-1] if older else self._params[0][1])[-2:]])
         return p if last.shape[0] == p.shape[0] else None
 
     def _hedge_cm(self) -> None:
