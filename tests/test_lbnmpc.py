@@ -248,3 +248,18 @@ def test_saturated_spin_is_left_by_a_cold_restart():
         out.append((res.metrics()["mean_error_m"], ctrl.mpc_restarts))
     assert out[0][1] == 1 and out[0][0] < 0.03
     assert out[0][0] == pytest.approx(out[1][0], abs=1e-9) and out[0][1] == out[1][1]
+
+
+@pytest.mark.parametrize("estimator", ["nmhe", "ekf"])
+def test_a_restart_with_a_known_velocity_starts_moving(estimator):
+    """initialize(nu=) starts both estimators at that body velocity, where the measurement
+    puts the platform (the EKF's idle predictions build only its covariance)."""
+    ctrl = LBNMPC(Platform.from_shape("L3"), Racetrack(), estimator=estimator)
+    y = np.array([1.0, -2.0, 0.3, 0.02])
+    nu = [0.2, 0.01, 0.02]
+    ctrl.mhe.initialize(y, None, nu)
+    z = ctrl.mhe.z if estimator == "ekf" else ctrl.mhe.solver.x[-1]
+    assert np.allclose(z[:3], y[:3]) and np.allclose(z[3:6], nu)
+    ctrl.reset(velocity=nu)  # the controller's restart goes through the same door
+    cmd = ctrl.step(0.1, y)
+    assert np.all(np.isfinite(cmd.forces))

@@ -166,18 +166,23 @@ class EKF(GatedEstimator):
             self.P[6:, :] = 0.0
             self.P[:, 6:] = 0.0
 
-    def initialize(self, y: np.ndarray, p: Sequence[float] | None = None) -> None:
-        """Start from one measurement ``y = [E, N, psi, r]`` at rest."""
+    def initialize(self, y: np.ndarray, p: Sequence[float] | None = None,
+                   nu: Sequence[float] | None = None) -> None:
+        """Start from one measurement ``y = [E, N, psi, r]`` at rest (or moving with the
+        body velocity ``nu = [u, v, r]`` when it is known)."""
         y = np.asarray(y, dtype=float)
         pp = self.p_init if p is None else np.asarray(p, float)
-        self.z = np.concatenate([[y[0], y[1], y[2], 0.0, 0.0, 0.0], pp])
+        vel = [0.0, 0.0, 0.0] if nu is None else [float(v) for v in nu]
+        self.z = np.concatenate([[y[0], y[1], y[2], *vel], pp])
         self.P = self.initial_covariance.copy()
         self._hold_fixed()
         # the prior of the NMHE's first window: its N earlier samples at rest (tau = 0) with
         # the initial variances at the window start (the velocity variance decays with the
         # damping; without this the first estimates of the gains are erratic)
+        z0 = self.z.copy()
         for _ in range(self.N):
             self._predict(np.zeros(3))
+        self.z = z0  # (only the covariance is of the earlier samples; the state is y's)
         self.counters[[SAMPLES, REJECTED_RUN, MISSING_RUN]] = 0
 
     def feedback(self, y: np.ndarray, tau_measured: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -911,14 +911,8 @@ class LBNMPC:
         if not np.isfinite(ym[3]):
             ym[3] = 0.0
         p0, self._restart_params = self._restart_params, None
-        nu, self._restart_velocity = getattr(self, "_restart_velocity", None), None
-        if nu is None:
-            self.mhe.initialize(ym, p0)
-        else:  # (an estimator that cannot start moving starts at rest)
-            try:
-                self.mhe.initialize(ym, p0, nu)
-            except TypeError:
-                self.mhe.initialize(ym, p0)
+        nu, self._restart_velocity = self._restart_velocity, None
+        self.mhe.initialize(ym, p0, nu)
         xr = self.reference.sample(t, self.mpc.N, self.dt)
         x0 = np.array([ym[0], ym[1], ym[2], 0.0, 0.0, ym[3]] if nu is None else [ym[0], ym[1], ym[2], *nu])
         self.mpc.initialize(x0, self.mhe.p_init if p0 is None else p0, xr)
