@@ -100,6 +100,26 @@ def test_layout_identified_from_motion_while_tracking() -> None:
     assert np.mean(r.error[r.t > found[0]["t"] + 5]) < 0.06  # measured: 0.03 m
 
 
+@pytest.mark.slow
+def test_no_layout_is_reported_before_the_excitation_has_shown_its_scale() -> None:
+    """A 6-hull platform whose early data fixed the moment arms only up to a common scale:
+    a layout of another scale was reported at 4.8 s (confidence 0.9999998, caught as a
+    misfit 7 s later); with the yaw gain required to 15 % the first report is the right one
+    (measured: 7.2 s)."""
+    rng = np.random.default_rng(10_000 * 6 + 46)  # benchmarks/discovery.py, 6 hulls, seed 46
+    truth = random_platform(6, rng)
+    path = {"kind": "racetrack", "speed": 0.195, "straight": 2.03, "radius": 1.65,
+            "direction": "ccw", "laps": 3, "start": [0.0, 0.0, -2.26]}
+    r = simulate({"seed": 46, "duration": 25.0, "platform": {"cells": [list(truth.cell_of(h)) for h in range(6)]},
+                  "path": path, "sensors": {"antenna": 0}, "discovery": {"start": "motion"}})
+    found = _findings(r, "identified")
+    assert found and found[0]["t"] <= 20.0
+    layout = Platform.from_hull_map({int(h): tuple(c) for h, c in found[0]["cells"].items()})
+    assert classify(layout, truth) == "correct"
+    with pytest.raises(ValueError, match="discovery.gain_rel_std must be a number > 0"):
+        DiscoveryOptions(gain_rel_std=0.0)
+
+
 def _pair(events_told: list, events_unk: list, t_event: float, shape: str = "L3"):
     base = _sc(duration=t_event + 22.0, platform={"shape": shape}, discovery={"start": "told"})
     rt = simulate({**base, "events": events_told})

@@ -100,6 +100,8 @@ is unknown (the message lists the keys of the kind).
     # confidence = 0.999     # posterior at which a layout is reported, in (0.5, 1)
     # persist = 5            # samples a layout must stay above it, integer >= 1
     # min_time = 2.0         # s of data before a layout is reported from motion, >= 0
+    # gain_rel_std = 0.15    # ... and only once the free offset fit knows the yaw gain to
+    #                          this relative sigma (the scale of the moment arms), > 0
 
     # [[events]]             # any number of faults / reconfigurations: roboat.sim.events
     # t = 40.0               # time (s), in [0, duration]; then the kind and its keys:
@@ -323,6 +325,7 @@ class DiscoveryConfig:
     confidence: float | None = _f(None, _any)
     persist: int | None = _f(None, _any)
     min_time: float | None = _f(None, _any)
+    gain_rel_std: float | None = _f(None, _any)
 
 
 @dataclass(frozen=True)

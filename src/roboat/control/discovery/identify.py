@@ -75,6 +75,13 @@ class DiscoveryOptions:
         Yaw-rate measurement sigma (rad/s) the models assume (the sensor's).
     model_std : float
         Per-sample process sigma on the yaw rate (rad/s): what the yaw model misses.
+    gain_rel_std : float
+        A layout is reported from motion only once the free fit of the hull offsets
+        (:class:`~.offsets.OffsetLS`) knows the platform's yaw gain to this relative sigma:
+        until then the data fix the moment arms only up to a common scale, and the models
+        compared cannot stand for every layout of another scale (measured: the one wrong
+        report in 350 random platforms of 2-8 hulls came at 0.27, every correct one at
+        0.005-0.11).
     """
 
     excitation: float = 15.0
@@ -88,6 +95,7 @@ class DiscoveryOptions:
     hedge: bool = False
     yaw_rate_std: float = 0.01
     model_std: float = 0.002
+    gain_rel_std: float = 0.15
 
     def __post_init__(self) -> None:
         for name in ("excitation", "max_force"):
@@ -98,6 +106,7 @@ class DiscoveryOptions:
         _number("min_time", self.min_time, 0.0)
         _number("yaw_rate_std", self.yaw_rate_std, 0.0, lo_open=True)
         _number("model_std", self.model_std, 0.0)
+        _number("gain_rel_std", self.gain_rel_std, 0.0, lo_open=True)
         for name in ("hold", "persist"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -263,6 +272,17 @@ class FromMotion:
             self.bank.add(list(missing.values()), k_from=self.k0)
         return self.bank.best()
 
+    def _scale_known(self) -> bool:
+        """Whether the excitation so far has shown the scale of the moment arms: the free
+        offset fit's yaw gain known to ``gain_rel_std`` (always, for one hull)."""
+        if len(self.ids) < 2:
+            return True
+        est = self.ls.estimate()
+        if est is None:
+            return False
+        g, g_std = float(est["g"]), float(est["g_std"])  # type: ignore[arg-type]
+        return g != 0.0 and math.isfinite(g_std) and g_std <= self.opt.gain_rel_std * abs(g)
+
     def open_loop_fits(self, layout: Platform, sigmas: float = 2.5, skip: int = 10) -> bool:
         """Does ``layout`` simulate the yaw rate from the thrust alone (output error: its
         own yaw dynamics from a fitted start value and constant unmodelled moment), over
@@ -383,6 +403,9 @@ class FromMotion:
         ok = pb >= self.opt.confidence and _fits(self.bank, i, 3.0) and t - self.t0 >= self.opt.min_time
         n = self._persist(layout_key(self.bank.layouts[i]) if ok else None)
         if n < self.opt.persist:
+            return None
+        if not self._scale_known():
+            self._persist(None)
             return None
         if not self.open_loop_fits(self.bank.layouts[i]):
             self._persist(None)
