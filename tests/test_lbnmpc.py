@@ -263,3 +263,23 @@ def test_a_restart_with_a_known_velocity_starts_moving(estimator):
     ctrl.reset(velocity=nu)  # the controller's restart goes through the same door
     cmd = ctrl.step(0.1, y)
     assert np.all(np.isfinite(cmd.forces))
+
+
+@pytest.mark.parametrize("estimator", ["nmhe", "ekf"])
+def test_a_restart_may_say_how_well_the_parameters_are_known(estimator):
+    """reset(parameter_variance=) restarts the estimator with that prior on the parameters
+    (values a known layout implies, say); a wrong one names the field."""
+    ctrl = LBNMPC(Platform.from_shape("L3"), Racetrack(), estimator=estimator)
+    y = np.array([0.0, 0.0, 0.0, 0.0])
+    ctrl.step(0.0, y)
+    var = [1e-4, 2e-4, 3e-4, 4e-6, 5e-6]
+    ctrl.reset(parameter_variance=var)
+    ctrl.step(0.2, y)
+    cov = ctrl.mhe.P if estimator == "ekf" else None
+    if cov is None:  # the NMHE's prior at its start, before the data of the first window
+        m = ctrl.mhe
+        m.initialize(y, None, None, parameter_variance=var)
+        cov = m.arrival_covariance
+    assert np.allclose(np.diag(cov)[6:], var, rtol=0.5)
+    with pytest.raises(ValueError, match="parameter_variance must be 5 finite numbers > 0"):
+        ctrl.reset(parameter_variance=[1.0, 1.0])

@@ -167,14 +167,19 @@ class EKF(GatedEstimator):
             self.P[:, 6:] = 0.0
 
     def initialize(self, y: np.ndarray, p: Sequence[float] | None = None,
-                   nu: Sequence[float] | None = None) -> None:
+                   nu: Sequence[float] | None = None,
+                   parameter_variance: Sequence[float] | None = None) -> None:
         """Start from one measurement ``y = [E, N, psi, r]`` at rest (or moving with the
-        body velocity ``nu = [u, v, r]`` when it is known)."""
+        body velocity ``nu = [u, v, r]`` when it is known), the parameters at ``p`` with
+        the prior variance ``parameter_variance`` (default: the initial one)."""
         y = np.asarray(y, dtype=float)
         pp = self.p_init if p is None else np.asarray(p, float)
         vel = [0.0, 0.0, 0.0] if nu is None else [float(v) for v in nu]
         self.z = np.concatenate([[y[0], y[1], y[2], *vel], pp])
         self.P = self.initial_covariance.copy()
+        if parameter_variance is not None:
+            idx = np.arange(6, self.nz)
+            self.P[idx, idx] = np.asarray(parameter_variance, dtype=float)
         self._hold_fixed()
         # the prior of the NMHE's first window: its N earlier samples at rest (tau = 0) with
         # the initial variances at the window start (the velocity variance decays with the

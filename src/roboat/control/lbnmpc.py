@@ -396,6 +396,7 @@ class LBNMPC:
         self._skipped = 0       # samples skipped before this one (on the plan's clock)
         self._restart_params: np.ndarray | None = None  # learned parameters kept over a restart
         self._restart_velocity: list[float] | None = None  # the velocity to restart with
+        self._restart_param_var: np.ndarray | None = None  # and the parameters' variance
         self._prepared_next = False  # prepare() done since the last feedback
         self._reference_changed = False
         self._unplanned_run = 0
@@ -653,12 +654,23 @@ class LBNMPC:
         self._anchor, self._k, self._skipped = t, 0, 0
         return _NEW_PLAN, t
 
-    def reset(self, keep_learned: bool = True, velocity: Sequence[float] | None = None) -> None:
+    def reset(self, keep_learned: bool = True, velocity: Sequence[float] | None = None,
+              parameter_variance: Sequence[float] | None = None) -> None:
         """Forget the estimator's window and the plan: the next sample starts afresh from
         its measurement (after an interruption of the data, say), with the learned
         parameters kept (or ``alpha0`` with ``keep_learned=False``), at rest or moving
-        with the body ``velocity`` [u, v, r] when it is known."""
+        with the body ``velocity`` [u, v, r] when it is known, and with the parameters'
+        prior ``parameter_variance`` (one per parameter, > 0; default: the initial one)
+        when more is known about them (values a known layout implies, say)."""
         self._restart_velocity = None if velocity is None else [float(v) for v in velocity]
+        if parameter_variance is not None:
+            pv = np.asarray(parameter_variance, dtype=float).reshape(-1)
+            if pv.shape[0] != len(self.param_names) or not np.all(np.isfinite(pv)) or np.any(pv <= 0):
+                raise ValueError(f"parameter_variance must be {len(self.param_names)} finite numbers > 0 "
+                                 f"for {self.param_names} (got {parameter_variance!r})")
+            self._restart_param_var = pv
+        else:
+            self._restart_param_var = None
         if self._started and keep_learned:
             self._restart_params = self.mhe.p_hat
         self._started = False
@@ -912,7 +924,8 @@ class LBNMPC:
             ym[3] = 0.0
         p0, self._restart_params = self._restart_params, None
         nu, self._restart_velocity = self._restart_velocity, None
-        self.mhe.initialize(ym, p0, nu)
+        pv, self._restart_param_var = self._restart_param_var, None
+        self.mhe.initialize(ym, p0, nu, parameter_variance=pv)
         xr = self.reference.sample(t, self.mpc.N, self.dt)
         x0 = np.array([ym[0], ym[1], ym[2], 0.0, 0.0, ym[3]] if nu is None else [ym[0], ym[1], ym[2], *nu])
         self.mpc.initialize(x0, self.mhe.p_init if p0 is None else p0, xr)

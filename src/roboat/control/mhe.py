@@ -240,9 +240,11 @@ class NMHE(GatedEstimator):
         return self.solver.x[-1, 6:].copy()
 
     def initialize(self, y: np.ndarray, p: Sequence[float] | None = None,
-                   nu: Sequence[float] | None = None) -> None:
+                   nu: Sequence[float] | None = None,
+                   parameter_variance: Sequence[float] | None = None) -> None:
         """Start the window from one measurement ``y = [E, N, psi, r]`` at rest (or moving
-        with the body velocity ``nu = [u, v, r]`` when it is known)."""
+        with the body velocity ``nu = [u, v, r]`` when it is known), the parameters at
+        ``p`` with the prior variance ``parameter_variance`` (default: the initial one)."""
         y = np.asarray(y, dtype=float)
         s = self.solver
         s.discard_pending()
@@ -254,12 +256,16 @@ class NMHE(GatedEstimator):
         s.p[:] = 0.0
         s.p[:, MHE_STAGE.y] = rules.measurement(z0)
         s.p[-1, MHE_STAGE.w] = self.w_meas  # the newest sample is linearised as measured
-        s.p0 = np.concatenate([z0, np.diag(self.w_arrival).ravel(), *self._walk_variances()])
+        w0 = self.w_arrival.copy()
+        if parameter_variance is not None:
+            w0[6:] = 1.0 / np.sqrt(np.asarray(parameter_variance, dtype=float))
+        W0 = np.diag(w0).ravel()
+        s.p0 = np.concatenate([z0, W0, *self._walk_variances()])
         self.counters[[SAMPLES, REJECTED_RUN, MISSING_RUN]] = 0
         self.filter_state[:] = (1.0, 0.0)
         # the newest sample's predicted covariance: the initial one through the window's
         # intervals before the first measurement (no data in them)
-        self.newest_W[:] = np.diag(self.w_arrival).ravel()
+        self.newest_W[:] = W0
         if self._carry is not None:
             for k in range(self.N):
                 self._carry_newest(k)

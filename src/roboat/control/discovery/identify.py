@@ -96,6 +96,7 @@ class DiscoveryOptions:
     yaw_rate_std: float = 0.01
     model_std: float = 0.002
     gain_rel_std: float = 0.15
+    implied_rel_std: float = 0.1
 
     def __post_init__(self) -> None:
         for name in ("excitation", "max_force"):
@@ -107,6 +108,7 @@ class DiscoveryOptions:
         _number("yaw_rate_std", self.yaw_rate_std, 0.0, lo_open=True)
         _number("model_std", self.model_std, 0.0)
         _number("gain_rel_std", self.gain_rel_std, 0.0, lo_open=True)
+        _number("implied_rel_std", self.implied_rel_std, 0.0, lo_open=True)
         for name in ("hold", "persist"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:

@@ -265,14 +265,17 @@ class LayoutSupervisor:
         before = None
         if why.get("kind") == "identified":  # the layout gives the model's parameters
             before = self._oracle(placed)
-        elif since is not None:
+        elif since is not None and why.get("kind") in ("unlatched", "latched"):
+            before = self._oracle(placed, since)  # (the layout is known again)
+        if before is None and since is not None:
             older = [p for t_, p in self._params if t_ < since - 0.5 * self.dt]
             before = older[-1] if older else (self._params[0][1] if self._params else None)
         self._tell(placed, before)
         if restart and callable(getattr(self.inner, "reset", None)):
             nu = self._cm_velocity(placed, window=40)
+            pv = self._implied_variance(placed, before) if why.get("kind") == "unlatched" else None
             try:
-                self.inner.reset(keep_learned=True, velocity=nu)
+                self.inner.reset(keep_learned=True, velocity=nu, parameter_variance=pv)
             except TypeError:  # a controller that restarts at rest only
                 self.inner.reset(keep_learned=True)
         self.belief = placed
@@ -312,10 +315,25 @@ class LayoutSupervisor:
         nu = self._cm_velocity(layout) if self.data.n > 2 else None
         return None if nu is None else (nu[0], nu[1])
 
-    def _oracle(self, layout: Platform) -> np.ndarray | None:
+    def _implied_variance(self, layout: Platform, p: np.ndarray | None) -> np.ndarray | None:
+        """The prior variance of parameters ``p`` that ``layout`` implies (:meth:`_oracle`):
+        ``implied_rel_std`` relative on the model's (what the hull model may be off by), the
+        learned current's as the estimator has it. None when ``p`` is not such values."""
+        m = getattr(self.inner, "mhe", None)
+        if p is None or m is None or not hasattr(m, "pset") or not hasattr(m, "arrival_covariance"):
+            return None
+        nm = int(m.pset.n_model)
+        var = np.diag(m.arrival_covariance)[6:].astype(float).copy()
+        if var.shape[0] != p.shape[0]:
+            return None
+        var[:nm] = (self.opt.implied_rel_std * np.abs(p[:nm])) ** 2
+        return np.maximum(var, 1e-12)
+
+    def _oracle(self, layout: Platform, since: float | None = None) -> np.ndarray | None:
         """The controller's learned parameters that ``layout`` implies, when its model has
         such values (``learn = "gains"`` or ``"mass_damping"``: exact for identical hulls);
-        a learned current is kept as estimated. None otherwise."""
+        a learned current is kept as estimated before the question (or before ``since``).
+        None otherwise."""
         pset = getattr(getattr(self.inner, "mhe", None), "pset", None)
         last = self._params[-1][1] if self._params else None
         if pset is None or last is None:
@@ -329,7 +347,7 @@ class LayoutSupervisor:
         if last.shape[0] == p.shape[0] + 2:  # the learned current: as before the question
             # (learning it through the excitation, unknown to the model, spoils it)
             task = self._task
-            t0 = getattr(task, "t0", self._t)
+            t0 = getattr(task, "t0", self._t) if since is None else since
             older = [q for t_, q in self._params if t_ < t0 - 0.5 * self.dt]
             p = np.concatenate([p, (older[-1] if older else self._params[0][1])[-2:]])
         return p if last.shape[0] == p.shape[0] else None
