@@ -137,3 +137,27 @@ def test_a_platform_placed_elsewhere_keeps_B_and_moves_its_cm() -> None:
     assert q.without_hull_id(2).origin == (1.0, -2.0)
     with pytest.raises(ValueError, match="origin must be two finite numbers"):
         Platform([(0, 0)], origin=(np.nan, 0.0))
+
+
+def test_the_fast_layout_check_agrees_with_platform_and_neighbours_are_valid() -> None:
+    """neighbour_cells checks layouts without building a Platform: its check must accept
+    exactly what Platform accepts, and every neighbour must be a platform."""
+    from roboat.control.discovery.offsets import _valid, cells_key, neighbour_cells
+    from roboat.control.discovery.bank import layout_key
+    from roboat.model.platform import PlatformError
+
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        n = int(rng.integers(1, 7))
+        cells = [tuple(int(v) for v in rng.integers(0, 4, size=2)) for _ in range(n)]
+        try:
+            Platform(cells)
+            ok = True
+        except PlatformError:
+            ok = False
+        assert _valid(cells) == ok, cells
+    for n in (2, 5, 8):
+        p = random_platform(n, rng)
+        for c in neighbour_cells(p.cells):
+            q = Platform(c, hull_ids=list(p.hull_ids))
+            assert cells_key(p.hull_ids, c) == layout_key(q) != layout_key(p)

@@ -86,6 +86,10 @@ class HypothesisBank:
     def __len__(self) -> int:
         return len(self.layouts)
 
+    def has_key(self, key: tuple) -> bool:
+        """Whether the layout with :func:`layout_key` ``key`` is in the bank."""
+        return key in self._keys
+
     def index(self, p: Platform) -> int | None:
         """Index of layout ``p`` in the bank (same layout up to translation), or None."""
         return self._keys.get(layout_key(p))

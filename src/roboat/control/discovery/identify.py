@@ -23,7 +23,7 @@ import numpy as np
 from ...model.platform import Platform
 from .bank import HypothesisBank, layout_key
 from .layout import canonical_cells, equivalent, latch_candidates, unlatch_candidates
-from .offsets import OffsetLS, neighbours, propose
+from .offsets import OffsetLS, cells_key, neighbour_cells, neighbours, propose
 from .yaw import YawData, cm_velocity_step, layout_coefficients, yaw_physics
 
 __all__ = ["DiscoveryOptions", "Finding", "FromMotion", "NewHulls", "Watch"]
@@ -335,23 +335,34 @@ class FromMotion:
             return True
         self._checked.add(key)
         ll_best = float(self.bank.ll[i])
-        first = {layout_key(q): q for q in neighbours(best)}
-        pool: dict[tuple, Platform] = dict(first)
-        for q in first.values():
-            for r in neighbours(q):
-                pool.setdefault(layout_key(r), r)
+        # on cell tuples (hull order of ``best``): a Platform is built only for the layouts
+        # scored, once each (building one per visited layout cost seconds at 8 hulls)
+        ids = list(best.hull_ids)
+        memo: dict[tuple, list] = {}
+
+        def around(c: tuple) -> list:
+            if c not in memo:
+                memo[c] = neighbour_cells(c)
+            return memo[c]
+
+        first = {cells_key(ids, c): c for c in around(tuple(best.cells))}
+        pool: dict[tuple, tuple] = dict(first)
+        for c in first.values():
+            for r in around(c):
+                pool.setdefault(cells_key(ids, r), r)
         firsts = list(first.values())
         for _ in range(hops if firsts else 0):  # basin hopping
-            q = firsts[int(self._rng.integers(len(firsts)))]
+            c = firsts[int(self._rng.integers(len(firsts)))]
             for _ in range(int(self._rng.integers(1, 5))):
-                nb = neighbours(q)
+                nb = around(c)
                 if not nb:
                     break
-                q = nb[int(self._rng.integers(len(nb)))]
-            pool.setdefault(layout_key(q), q)
+                c = nb[int(self._rng.integers(len(nb)))]
+            pool.setdefault(cells_key(ids, c), c)
         pool.pop(key, None)
         scratch = self.opt.bank(self.data, self.dt)
-        scratch.add([q for k_, q in pool.items() if self.bank.index(q) is None], k_from=self.k0)
+        scratch.add([Platform(c, hull=best.hull, hull_ids=ids) for k_, c in pool.items()
+                     if not self.bank.has_key(k_)], k_from=self.k0)
         for _ in range(2):  # climb from the best hops
             if not len(scratch):
                 break

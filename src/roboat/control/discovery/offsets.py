@@ -24,7 +24,7 @@ from ...model.platform import Platform, PlatformError
 from ...model.vessel import Hull
 from .bank import layout_key
 
-__all__ = ["OffsetLS", "propose", "neighbours"]
+__all__ = ["OffsetLS", "propose", "neighbours", "neighbour_cells", "cells_key"]
 
 
 class OffsetLS:
@@ -141,11 +141,37 @@ def _layout(ids: Sequence[int], i: np.ndarray, j: np.ndarray, hull: Hull) -> Pla
         return None
 
 
-def _shears(p: Platform) -> list[Platform]:
+Cells = tuple[tuple[int, int], ...]
+
+
+def _valid(cells: Sequence[tuple[int, int]]) -> bool:
+    """Distinct and edge-connected (what :class:`Platform` requires of its cells), checked
+    without building one: the searches below look at hundreds of thousands of layouts."""
+    occupied = set(cells)
+    if len(occupied) != len(cells):
+        return False
+    stack = [cells[0]]
+    seen = {cells[0]}
+    while stack:
+        i, j = stack.pop()
+        for nb in ((i + 1, j), (i - 1, j), (i, j + 1), (i, j - 1)):
+            if nb in occupied and nb not in seen:
+                seen.add(nb)
+                stack.append(nb)
+    return len(seen) == len(occupied)
+
+
+def cells_key(ids: Sequence[int], cells: Sequence[tuple[int, int]]) -> tuple:
+    """:func:`~.bank.layout_key` of the layout with these ``ids`` in these ``cells``."""
+    i0 = min(c[0] for c in cells)
+    j0 = min(c[1] for c in cells)
+    return tuple(sorted((h, (c[0] - i0, c[1] - j0)) for h, c in zip(ids, cells)))
+
+
+def _shear_cells(cells: Cells) -> list[Cells]:
     """Every hull on one side of a grid line moved one cell along it (the errors of a
     continuous fit are correlated: a group of hulls ends up one cell off together)."""
     out = []
-    ids, cells = list(p.hull_ids), list(p.cells)
     for axis in (0, 1):
         vals = sorted({c[axis] for c in cells})
         for cut in vals[1:]:
@@ -157,21 +183,18 @@ def _shears(p: Platform) -> list[Platform]:
                         c = list(moved[k])
                         c[1 - axis] += step
                         moved[k] = (c[0], c[1])
-                    try:
-                        out.append(Platform(moved, hull=p.hull, hull_ids=ids))
-                    except PlatformError:
-                        continue
+                    if _valid(moved):
+                        out.append(tuple(moved))
     return out
 
 
-def neighbours(p: Platform) -> list[Platform]:
-    """Layouts one move away from ``p``: one hull moved to another free cell next to the
-    others, two hulls swapped, or the hulls on one side of a grid line shifted by a cell
-    along it."""
-    out: list[Platform] = _shears(p)
-    ids, cells = list(p.hull_ids), list(p.cells)
+def neighbour_cells(cells: Sequence[tuple[int, int]]) -> list[Cells]:
+    """The cells of the layouts one move away (see :func:`neighbours`), hull order kept."""
+    cells = tuple((int(c[0]), int(c[1])) for c in cells)
+    out: list[Cells] = _shear_cells(cells)
     occupied = set(cells)
-    for k, hid in enumerate(ids):
+    n = len(cells)
+    for k in range(n):
         others = cells[:k] + cells[k + 1:]
         if not others:
             continue
@@ -181,16 +204,22 @@ def neighbours(p: Platform) -> list[Platform]:
                 continue
             moved = list(cells)
             moved[k] = (i, j)
-            try:  # the moved layout must be connected (the rest alone need not be)
-                out.append(Platform(moved, hull=p.hull, hull_ids=ids))
-            except PlatformError:
-                continue
-    for a in range(len(ids)):
-        for b in range(a + 1, len(ids)):
+            if _valid(moved):  # the moved layout must be connected (the rest alone need not be)
+                out.append(tuple(moved))
+    for a in range(n):
+        for b in range(a + 1, n):
             sw = list(cells)
             sw[a], sw[b] = sw[b], sw[a]
-            out.append(Platform(sw, hull=p.hull, hull_ids=ids))
+            out.append(tuple(sw))
     return out
+
+
+def neighbours(p: Platform) -> list[Platform]:
+    """Layouts one move away from ``p``: one hull moved to another free cell next to the
+    others, two hulls swapped, or the hulls on one side of a grid line shifted by a cell
+    along it."""
+    ids = list(p.hull_ids)
+    return [Platform(c, hull=p.hull, hull_ids=ids) for c in neighbour_cells(p.cells)]
 
 
 def propose(est: dict[str, object], ids: Sequence[int], hull: Hull, around: Sequence[Platform] = (),
