@@ -74,3 +74,16 @@ def test_dompc_peer_solves_the_same_ocp():
         res = mpc.solver.solve(x0=xs[k], max_iter=200, tol=1e-10)
         assert res.converged
         np.testing.assert_allclose(first, mpc.solver.u[0], atol=2e-3)
+    # the default controller's OCP (the gains and the current, the default weights), as
+    # roboat bench compares it
+    from roboat.model.dynamics import parameter_set
+
+    pset = parameter_set("gains").with_current()
+    p = np.array([0.33, 0.21, 1.4, 0.02, -0.01])
+    r3 = run_dompc(xs[1:], times[1:], p[None, :], ref, np.full(3, 40.0), learn=pset, weights="default")
+    mpc = NMPC(learn=pset, weights="default", tau_max=40.0)
+    mpc.initialize(xs[1], p, ref.sample(times[1], mpc.N, mpc.Ts))
+    mpc.solver.u_prev = np.zeros(3)
+    res = mpc.solver.solve(x0=xs[1], max_iter=200, tol=1e-10)
+    assert res.converged
+    np.testing.assert_allclose(r3["first_tau"][0], mpc.solver.u[0], atol=2e-3)

@@ -121,10 +121,12 @@ def build_parser() -> argparse.ArgumentParser:
     paper.add_argument("--quick", action="store_true",
                        help="smoke test: 1 repetition of 40 s per configuration, 3 controllers "
                             "(not the paper's numbers)")
-    paper.add_argument("--learn", choices=("alpha", "all"), default="alpha",
-                       help="'all' compares the learned parameter sets (alpha, alpha_trans_yaw, "
-                            "mass_damping, and alpha over a 5 s NMHE window) instead of the "
-                            "default controller comparison")
+    paper.add_argument("--learn", choices=("controllers", "all"), default="controllers",
+                       type=lambda v: "controllers" if v == "alpha" else v,  # (its old name)
+                       help="'controllers' (default): LB-NMPC against its oracle, the EKF, "
+                            "the baselines and the presets; 'all': the learned parameter sets "
+                            "instead (gains, alpha, alpha_trans_yaw, mass_damping, a 25-sample "
+                            "NMHE window) with the oracle, written to paper_learn_out/")
     paper.add_argument("--quiet", action="store_true", help="no progress output")
     paper.add_argument("--force", action="store_true",
                        help="replace whatever DIR holds instead of resuming")
@@ -469,9 +471,11 @@ def _cmd_discover(args: argparse.Namespace) -> int:
     out.write(f"{sc.name}: {n} hull{'s' * (n != 1)}, position fix on hull {res['antenna']}, "
               f"{how}, at most {args.timeout:g} s\n")
     if res["found"]:
-        out.write(f"layout found after {res['time_s']:.1f} s, confidence {res['confidence']:.6f}:\n")
+        out.write(f"layout found after {res['time_s']:.1f} s, confidence {res['confidence']:.6f} "
+                  "(cells [i forward, j to port], up to a translation: the smallest i and j are 0):\n")
         for h, c in res["cells"].items():
             out.write(f"  hull {h}: cell {c}\n")
+        out.write("  drawn bow up, port left:\n")
         for row in ascii_platform(list(res["cells"].values())):
             out.write(f"    {row}\n")
     else:

@@ -143,7 +143,7 @@ def run_bench(steps: int = 1000, sizes: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 6
         t0 = time.perf_counter()
         cmd = ctrl.step(t, y)
         wall.append(time.perf_counter() - t0)
-        for key, v in (("x", cmd.x_hat), ("t", t), ("alpha", float(cmd.alpha[0])), ("tau", cmd.tau)):
+        for key, v in (("x", cmd.x_hat), ("t", t), ("alpha", np.asarray(cmd.alpha, float).copy()), ("tau", cmd.tau)):
             replay[key].append(v)
         for key in keys:
             rec[key].append(cmd.timing[key])
@@ -219,7 +219,7 @@ def run_bench(steps: int = 1000, sizes: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 6
     else:
         say("do-mpc on the same NMPC OCP, 40 consecutive samples of the main run")
         peers["do-mpc"] = _dompc_peer(replay, ref, ctrl.mpc.tau_max, steps,
-                                      float(np.median(np.array(rec["nmpc"]))))
+                                      float(np.median(np.array(rec["nmpc"]))), nmpc=ctrl.mpc)
     if acados_python:
         say(f"acados peer in {acados_python}")
         peers["acados"] = _acados_peer(acados_python, steps)
@@ -232,7 +232,7 @@ def run_bench(steps: int = 1000, sizes: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 6
 
 
 def _dompc_peer(replay: dict[str, list[Any]], ref: Any, tau_max: np.ndarray, steps: int,
-                rti_nmpc_s: float) -> dict[str, Any] | str:
+                rti_nmpc_s: float, nmpc: Any = None) -> dict[str, Any] | str:
     """do-mpc (IPOPT on the whole NLP) replaying 40 consecutive samples of the main run."""
     from .peers.dompc_peer import run_dompc
 
@@ -240,7 +240,9 @@ def _dompc_peer(replay: dict[str, list[Any]], ref: Any, tau_max: np.ndarray, ste
     sl = slice(k0, k0 + 40)
     try:
         r = run_dompc(np.array(replay["x"][sl]), np.array(replay["t"][sl]),
-                      np.array(replay["alpha"][sl]), ref, np.asarray(tau_max, float))
+                      np.array(replay["alpha"][sl]), ref, np.asarray(tau_max, float),
+                      **({} if nmpc is None else {"learn": nmpc.pset, "weights": nmpc.weights,
+                                                  "horizon": nmpc.N, "dt": nmpc.Ts}))
     except Exception as exc:  # a peer's failure must not lose the benchmark
         return f"failed: {type(exc).__name__}: {exc}"[:300]
     st = _stats(np.array(r["make_step_ms"]) / 1e3)

@@ -68,7 +68,7 @@ paper's shapes, unseen platforms, currents, waves up to 3 N per hull, 0.2 s thru
 and quadratic drag, 0.001 beats 0.002, 0.005 and 0.01 everywhere (issue 13). The alpha
 model, which cannot be exact, needs more (:data:`LEGACY_PROCESS_NOISE`)."""
 LEGACY_PROCESS_NOISE = (0.0, 0.0, 0.0, 0.02, 0.02, 0.02)
-"""The process noise of the one-alpha default before issue 13 (lets a model that one alpha
+"""The process noise of the earlier one-alpha default (lets a model that one alpha
 cannot make exact fit the data without biasing the state estimate)."""
 DEFAULT_MHE_HORIZON = 10
 """The default NMHE window (intervals) with the carried-forward arrival cost (measured, 4
@@ -93,7 +93,7 @@ PRESETS: dict[str, dict[str, object]] = {
 """Named configurations of :class:`LBNMPC` (:meth:`LBNMPC.preset`). ``default``: the
 defaults. ``paper``: the formulation of Kayacan et al. as printed: one alpha, weights
 (26), tau_ref = 0, the exact-model NMHE with the fixed arrival cost (eq. 22), no current.
-``legacy``: the default before issue 13 (one alpha, ``tuned`` weights, process noise 0.02,
+``legacy``: the earlier default (one alpha, ``tuned`` weights, process noise 0.02,
 fixed arrival cost)."""
 
 

@@ -17,7 +17,7 @@ with the paper's sensor noise, N repetitions each, for LB-NMPC and its compariso
   thrusters (a fully actuated PID given the hull count for its feed-forward).
 * ``lbnmpc_paper``: the paper's formulation as printed (the ``paper`` preset): one alpha,
   weights (26), tau_ref = 0, NMHE without process noise and with the fixed arrival cost.
-* ``lbnmpc_legacy``: the default before issue 13 (the ``legacy`` preset: one alpha,
+* ``lbnmpc_legacy``: the earlier default (the ``legacy`` preset: one alpha,
   ``tuned`` weights, process noise 0.02 on the velocities, fixed arrival cost).
 * ``lbnmpc_no_pn``: the default without the NMHE process noise.
 * ``lbnmpc_no_current``: the default without the current estimate (not offset-free in a

@@ -49,7 +49,7 @@ _NOTES = {
                   "as augmented states and the same noise model (the classical peer).",
     "lbnmpc_no_current": "`lbnmpc_no_current` does not estimate the current: in still water the "
                          "difference to `lbnmpc` is what offset-free tracking costs.",
-    "lbnmpc_legacy": "`lbnmpc_legacy` is the default before issue 13: one alpha, the `tuned` "
+    "lbnmpc_legacy": "`lbnmpc_legacy` is the earlier default of this package: one alpha, the `tuned` "
                      "weights, process noise 0.02 m/s per sample, the fixed arrival cost.",
     "lbnmpc_alpha": "`lbnmpc_alpha` learns the paper's one alpha with the default estimator: one "
                     "alpha cannot represent a multi-hull platform.",

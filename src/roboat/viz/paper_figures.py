@@ -24,6 +24,11 @@ PAPER_MEANS: dict[str, float] = {
 """Mean Euclidean errors (m) reported in the paper's Fig. 7, for ``paper_means``."""
 
 
+
+_PARAM_SYMBOL = {"alpha": r"$\hat\alpha$", "alpha_t": r"$\hat\alpha_t$",
+                 "g_trans": r"$\hat g_{trans} = 1/\hat k$", "k_trans": r"$\hat k$"}
+"""How Fig. 5c names the first learned parameter (the parameter set's own name otherwise)."""
+
 def _config_of(label: str) -> str:
     """``"L3 / lbnmpc"`` -> ``"L3"``: the configuration part of a box-plot key."""
     return label.split("/")[0].strip()
@@ -159,7 +164,9 @@ def plot_paper(results: Mapping[str, RunResult], reference: Reference, out_dir: 
         fig, ax = figure(size=(8.0, 4.5))
         a = ax[0, 0]
         pb = next((r.meta.get("param_bounds") for _, r in items if r.meta.get("param_bounds")), None)
-        lo, hi = (pb.get("alpha") if pb and "alpha" in pb else alpha_bounds)
+        pname = next((r.meta["alpha_names"][0] for _, r in items if r.meta.get("alpha_names")), "alpha")
+        lo, hi = (pb.get(pname) if pb and pname in pb else alpha_bounds)
+        sym = _PARAM_SYMBOL.get(pname, pname.replace("_", r"\_"))
         many = False
         for name in names:
             st = _stack(reps.get(name, ()), "alpha", 0)
@@ -176,13 +183,15 @@ def plot_paper(results: Mapping[str, RunResult], reference: Reference, out_dir: 
         a.axhline(lo, color="gray", ls="--", lw=1.0, label=f"estimator bounds {lo:g}, {hi:g}")
         a.axhline(hi, color="gray", ls="--", lw=1.0)
         a.set_yscale("log")
-        ticks = [v for v in (0.25, 0.5, 1, 2, 5, 10, 20, 50) if lo <= v <= hi] or [lo, hi]
+        ticks = sorted({v for v in (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50)
+                        if lo <= v <= hi} | {lo, hi})
         a.set_yticks(ticks, [f"{v:g}" for v in ticks])
         a.yaxis.set_minor_formatter(NullFormatter())
         a.set_xlabel("t (s)")
-        a.set_ylabel(r"$\hat\alpha$ (-)")
-        a.set_title(r"Fig. 5c: learned parameter $\hat\alpha$" + (
-            f" ({who}mean over the repetitions; band: min to max)" if many else f" ({who}one repetition)"))
+        a.set_ylabel(f"{sym} (-)")
+        a.set_title(f"Fig. 5c: learned {sym}" + ("" if pname == "alpha" else r" (the paper: $\hat\alpha$)")
+                    + (f"\n{who}mean over the repetitions; band: min to max" if many
+                       else f"\n{who}one repetition"), fontsize="medium")
         a.grid(True, which="both", alpha=0.3)
         a.legend(loc="best", fontsize="small")
         written.append(save(fig, out / "fig5c_alpha.png"))

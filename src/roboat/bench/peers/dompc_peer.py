@@ -1,7 +1,8 @@
 """do-mpc on roboat's NMPC OCP, in roboat's own environment (``roboat bench``, when
 do-mpc is installed: ``pip install do-mpc``; it uses the same CasADi).
 
-The OCP of :class:`roboat.control.nmpc.NMPC` (``weights="tuned"``, ``input_reference="hold"``):
+The OCP of :class:`roboat.control.nmpc.NMPC` (its parameter set and weights; by default the
+paper's alpha and ``weights="tuned"``, ``input_reference="hold"``):
 discrete-time model (RK4 of the CVDM, one step of Ts = 0.2 s), N = 15,
 ``sum ||x - x_r||_Q^2 + ||A(alpha) (tau - tau_hold)||_R^2`` plus the input-rate penalty,
 terminal ``10 Q``, ``|tau_i| <= tau_max``; the reference and the learned alpha enter as
@@ -20,7 +21,8 @@ __all__ = ["run_dompc"]
 
 
 def run_dompc(states: np.ndarray, times: np.ndarray, alphas: np.ndarray, reference: Any,
-              tau_max: np.ndarray, horizon: int = 15, dt: float = 0.2) -> dict[str, Any]:
+              tau_max: np.ndarray, horizon: int = 15, dt: float = 0.2,
+              learn: Any = "alpha", weights: Any = "tuned") -> dict[str, Any]:
     """Replay consecutive samples of a roboat run through do-mpc; time ``make_step``.
 
     Parameters
@@ -29,12 +31,14 @@ def run_dompc(states: np.ndarray, times: np.ndarray, alphas: np.ndarray, referen
         Estimated states ``x_hat`` at the samples.
     times : ndarray (K,)
         Sample times (s).
-    alphas : ndarray (K,)
-        Learned alpha at the samples.
+    alphas : ndarray (K,) or (K, npar)
+        The learned parameters at the samples (one alpha, or the set ``learn``'s vector).
     reference : Reference
         The path (its ``state(t)``).
     tau_max : ndarray (3,)
         Input bounds.
+    learn, weights : str or ParameterSet, str or Weights
+        The NMPC's parameter set and weights (default: the paper's alpha, ``tuned``).
 
     Returns
     -------
@@ -53,15 +57,19 @@ def run_dompc(states: np.ndarray, times: np.ndarray, alphas: np.ndarray, referen
     from ...control.nmpc import WEIGHT_PRESETS
     from ...model.vessel import ROBOAT_HULL
 
-    w = WEIGHT_PRESETS["tuned"]
-    pset = parameter_set("alpha")
+    w = WEIGHT_PRESETS[weights] if isinstance(weights, str) else weights
+    pset = parameter_set(learn)
+    npar = pset.n
+    P = np.asarray(alphas, dtype=float).reshape(len(states), -1)
+    if P.shape[1] != npar:
+        raise ValueError(f"alphas must have {npar} values per sample for {pset.names} (got {P.shape[1]})")
     t0 = time.perf_counter()
     model = do_mpc.model.Model("discrete")
     x = model.set_variable("_x", "x", (6, 1))
     names = ("tau_u", "tau_v", "tau_r")
     tau = ca.vertcat(*[model.set_variable("_u", n) for n in names])
     xr = model.set_variable("_tvp", "xr", (6, 1))
-    alpha = model.set_variable("_tvp", "alpha")
+    alpha = model.set_variable("_tvp", "alpha", (npar, 1))
     rhs = lambda xx, uu: cvdm_rhs_sym(xx, uu, alpha, ROBOAT_HULL, pset)  # noqa: E731
     model.set_rhs("x", rk4(rhs, x, tau, dt, 1))
     q = np.asarray(w.Q, float)
@@ -84,12 +92,15 @@ def run_dompc(states: np.ndarray, times: np.ndarray, alphas: np.ndarray, referen
         mpc.bounds["lower", "_u", n] = -float(tau_max[i])
         mpc.bounds["upper", "_u", n] = float(tau_max[i])
     tvp = mpc.get_tvp_template()
-    now = {"alpha": 1.0}
+    now: dict[str, Any] = {"alpha": np.array(pset.default, dtype=float), "psi": None}
 
     def tvp_fun(t_now: Any) -> Any:
         t_now = float(np.asarray(t_now).ravel()[0])  # do-mpc passes a 1-element array
+        xr = np.array([reference.state(t_now + k * dt) for k in range(horizon + 1)], dtype=float)
+        if now["psi"] is not None:  # the reference heading on the estimate's branch (as roboat's)
+            xr[:, 2] += 2 * np.pi * np.round((now["psi"] - xr[0, 2]) / (2 * np.pi))
         for k in range(horizon + 1):
-            tvp["_tvp", k, "xr"] = reference.state(t_now + k * dt)
+            tvp["_tvp", k, "xr"] = xr[k]
             tvp["_tvp", k, "alpha"] = now["alpha"]
         return tvp
 
@@ -102,8 +113,8 @@ def run_dompc(states: np.ndarray, times: np.ndarray, alphas: np.ndarray, referen
     mpc.x0 = states[0]
     mpc.set_initial_guess()
     step_ms, taus = [], []
-    for xk, tk, ak in zip(states, times, alphas):
-        now["alpha"] = float(ak)
+    for xk, tk, ak in zip(states, times, P):
+        now["alpha"], now["psi"] = ak, float(np.asarray(xk).ravel()[2])
         mpc.t0 = float(tk)
         t1 = time.perf_counter()
         u0 = mpc.make_step(np.asarray(xk, float).reshape(6, 1))
