@@ -160,7 +160,9 @@ class RunResult:
             out["mean_estimation_error_m"] = _finite_or_none(est.mean())
             okm = np.isfinite(self.y[:, 0])
             raw = np.hypot(*(self.y[okm, :2] - self.x[okm, :2]).T)
-            out["mean_measurement_error_m"] = _finite_or_none(raw.mean()) if okm.any() else None
+            # (a fix on an antenna hull is not a measurement of the CM: no such error then)
+            out["mean_measurement_error_m"] = (_finite_or_none(raw.mean()) if okm.any()
+                                               and self.meta.get("antenna") is None else None)
         if K and self.alpha.size and np.isfinite(self.alpha).any():
             last = self.t >= self.t[-1] - alpha_window
             names = self.meta.get("alpha_names") or [f"p{i}" for i in range(self.alpha.shape[1])]

@@ -227,6 +227,8 @@ def run_closed_loop(
         observe = getattr(controller, "observe_thrusters", None)
         echo: tuple[tuple[str, ...], np.ndarray] | None = None
         meta["honest"] = True
+    if getattr(sensors, "antenna", None) is not None:  # the fix is a hull's, not the CM's
+        meta["antenna"] = int(sensors.antenna)
     tau_prev = np.zeros(3)
     k_done = 0
     completed = False
