@@ -254,3 +254,17 @@ def test_a_layout_that_stops_fitting_is_reidentified_allowing_for_hulls_that_lef
     found = _findings(r, "identified")
     assert found and found[0]["cells"] == {0: [0, 0], 1: [1, 0]}  # measured: 4.6 s after
     assert r.meta["discovery"]["detached"] == [2]
+
+
+def test_discovery_works_with_the_ekf_peer_too() -> None:
+    """The supervisor continues learning from given parameters through the estimator's
+    set_parameters: the EKF has it as the NMHE does (it ended the run with AttributeError)."""
+    truth = random_platform(3, np.random.default_rng(778))
+    cells = [list(truth.cell_of(h)) for h in range(3)]
+    r = simulate(_sc(duration=20.0, platform={"cells": cells}, discovery={"start": "motion"},
+                     controller={"estimator": "ekf"}))
+    assert r.completed, r.meta.get("error")
+    found = _findings(r, "identified")
+    assert found
+    layout = Platform.from_hull_map({int(h): tuple(c) for h, c in found[0]["cells"].items()})
+    assert classify(layout, truth) == "correct"

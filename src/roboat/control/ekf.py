@@ -277,6 +277,16 @@ class EKF(GatedEstimator):
         """The filter's covariance (the counterpart of the NMHE's arrival covariance)."""
         return self.P.copy()
 
+    def set_parameters(self, p: Sequence[float]) -> None:
+        """Continue from the parameter values ``p`` (as :meth:`roboat.control.mhe.NMHE.set_parameters`:
+        the estimate's mean; the covariance is kept). Takes effect at once."""
+        pp = np.asarray(p, dtype=float).reshape(-1)
+        if pp.shape[0] != self.nz - 6 or not np.all(np.isfinite(pp)):
+            raise ValueError(f"parameters must be {self.nz - 6} finite numbers (got {p!r})")
+        lo, hi = self.parameter_bounds
+        self.z[6:] = np.clip(pp, lo, hi)
+        self._hold_fixed()
+
     def reset_parameter_prior(self, variance: Sequence[float] | None = None) -> None:
         """Forget what was learned about the parameters (the platform changed)."""
         var = np.diag(self.initial_covariance)[6:] if variance is None else np.asarray(variance, float)
