@@ -283,3 +283,16 @@ def test_a_restart_may_say_how_well_the_parameters_are_known(estimator):
     assert np.allclose(np.diag(cov)[6:], var, rtol=0.5)
     with pytest.raises(ValueError, match="parameter_variance must be 5 finite numbers > 0"):
         ctrl.reset(parameter_variance=[1.0, 1.0])
+
+
+def test_given_parameters_before_the_start_are_where_it_starts():
+    """set_platform(p, parameters=) before the first sample: the estimator starts there;
+    bad values and a bad restart velocity name the field."""
+    ctrl = LBNMPC(Platform.from_shape("L3"), Racetrack())
+    ctrl.set_platform(Platform.from_shape("L3"), parameters=[0.34, 0.2, 1.5, 0.0, 0.0])
+    cmd = ctrl.step(0.0, np.array([0.0, 0.0, 0.0, 0.0]))
+    assert np.allclose(cmd.alpha[:3], [0.34, 0.2, 1.5], atol=0.05)
+    with pytest.raises(ValueError, match="parameters must be 5 finite numbers"):
+        LBNMPC(Platform.from_shape("L3"), Racetrack()).set_platform(Platform.from_shape("L3"), parameters=[1.0])
+    with pytest.raises(ValueError, match="velocity must be 3 finite numbers"):
+        ctrl.reset(velocity=[0.1, float("nan"), 0.0])

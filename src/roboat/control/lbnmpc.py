@@ -529,6 +529,13 @@ class LBNMPC:
             self.mhe.reset_parameter_prior(np.maximum(var, self._param_var0))
             if parameters is not None:  # (after the reset: its covariance is of the old values)
                 self.mhe.set_parameters(parameters)
+        elif parameters is not None and not self._started and not self.mhe.fixed_params:
+            p = np.asarray(parameters, dtype=float).reshape(-1)  # the start begins from them
+            if p.shape[0] != len(self.param_names) or not np.all(np.isfinite(p)):
+                raise ValueError(f"parameters must be {len(self.param_names)} finite numbers for "
+                                 f"{self.param_names} (got {parameters!r})")
+            lo, hi = self.mhe.parameter_bounds
+            self._restart_params = np.clip(p, lo, hi)
 
     def fail_thruster(self, index: int) -> None:
         """Thruster ``index`` (0-based over the platform) is known to have failed: it is
@@ -662,6 +669,10 @@ class LBNMPC:
         with the body ``velocity`` [u, v, r] when it is known, and with the parameters'
         prior ``parameter_variance`` (one per parameter, > 0; default: the initial one)
         when more is known about them (values a known layout implies, say)."""
+        if velocity is not None:
+            nu = np.asarray(velocity, dtype=float).reshape(-1)
+            if nu.shape[0] != 3 or not np.all(np.isfinite(nu)):
+                raise ValueError(f"velocity must be 3 finite numbers [u, v, r] (got {velocity!r})")
         self._restart_velocity = None if velocity is None else [float(v) for v in velocity]
         if parameter_variance is not None:
             pv = np.asarray(parameter_variance, dtype=float).reshape(-1)
