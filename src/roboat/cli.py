@@ -119,7 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
     paper.add_argument("--seed", type=_int_at_least(0), default=0, metavar="S",
                        help="base seed (default: 0)")
     paper.add_argument("--quick", action="store_true",
-                       help="smoke test: 1 repetition of 40 s per configuration, 3 controllers "
+                       help="smoke test: 1 repetition of 40 s per configuration, 4 controllers "
                             "(not the paper's numbers)")
     paper.add_argument("--learn", choices=("controllers", "all"), default="controllers",
                        type=lambda v: "controllers" if v == "alpha" else v,  # (its old name)

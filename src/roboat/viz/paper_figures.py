@@ -189,7 +189,7 @@ def plot_paper(results: Mapping[str, RunResult], reference: Reference, out_dir: 
         a.yaxis.set_minor_formatter(NullFormatter())
         a.set_xlabel("t (s)")
         a.set_ylabel(f"{sym} (-)")
-        a.set_title(f"Fig. 5c: learned {sym}" + ("" if pname == "alpha" else r" (the paper: $\hat\alpha$)")
+        a.set_title(f"Fig. 5c: learned {sym}" + ("" if pname == "alpha" else r" ($1/\hat\alpha$ in the paper's terms)")
                     + (f"\n{who}mean over the repetitions; band: min to max" if many
                        else f"\n{who}one repetition"), fontsize="medium")
         a.grid(True, which="both", alpha=0.3)
