@@ -296,3 +296,18 @@ def test_given_parameters_before_the_start_are_where_it_starts():
         LBNMPC(Platform.from_shape("L3"), Racetrack()).set_platform(Platform.from_shape("L3"), parameters=[1.0])
     with pytest.raises(ValueError, match="velocity must be 3 finite numbers"):
         ctrl.reset(velocity=[0.1, float("nan"), 0.0])
+
+
+@pytest.mark.slow
+def test_the_ekf_peer_does_not_turn_the_first_samples_noise_into_its_gains():
+    """With the parameter set's prior (sigma 1 on g_trans) the EKF drove g_trans to its bound
+    within 0.6 s and this run reached 2.4 m; with its narrower prior it tracks (measured
+    0.10 m max)."""
+    from roboat.study.scenario import simulate
+
+    r = simulate({"seed": 1, "platform": {"cells": [[0, 0], [0, 1]]},
+                  "path": {"kind": "waypoints", "speed": 0.1, "corner_radius": 1.0,
+                           "points": [[0, 0], [6, 0], [6, 4], [1, 5], [-2, 2], [0, 0.5]]},
+                  "controller": {"estimator": "ekf"}})
+    assert r.completed and float(np.max(r.error)) < 0.3
+    assert float(np.min(r.alpha[:, 0])) > 0.1  # g_trans (truth 0.5) never near its bound 0.01

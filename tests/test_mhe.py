@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from roboat.model.dynamics import cvdm_rhs, rk4
+from roboat.model.dynamics import cvdm_rhs, parameter_set, rk4
 from roboat.control.mhe import NMHE
 
 
@@ -184,7 +184,8 @@ def test_propagated_arrival_equals_an_extended_kalman_filter():
 
     pn = (0, 0, 0, 0.002, 0.002, 0.002)
     truth = [0.5, 0.4, 1.3]
-    m, e = NMHE(learn="gains", process_noise=pn, adaptive_walk=None), EKF(learn="gains", process_noise=pn)
+    m = NMHE(learn="gains", process_noise=pn, adaptive_walk=None)
+    e = EKF(learn="gains", process_noise=pn, param_arrival_var=parameter_set("gains").arrival_var)  # the NMHE's prior
     rng = np.random.default_rng(0)
     x = np.zeros(6)
     m.initialize(np.zeros(4))

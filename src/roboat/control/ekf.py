@@ -31,10 +31,21 @@ from .gating import GatedEstimator
 from .mhe import PAPER_ARRIVAL_VAR, PAPER_SIGMA
 from .rules import FLOAT, MISSING_RUN, REJECTED_RUN, SAMPLES, TAU_CORRECTIONS
 
-__all__ = ["EKF"]
+__all__ = ["EKF", "EKF_PARAM_PRIOR_SCALE"]
 
 _NY = 4
 
+
+EKF_PARAM_PRIOR_SCALE = 0.1
+"""The EKF's default prior variance of the model parameters, as a fraction of the parameter
+set's (the NMHE's). With no window to average over, the EKF turned the first samples'
+position noise into the gains: with the set's prior (sigma 1 for g_trans) g_trans fell to its
+bound within 0.6 s and the run diverged on some seeds (L3 paper seed 0: 0.10 m; side_by_side at
+0.1 m/s: 2.4 m max). Measured, 4 seeds each of L3 and single on the paper racetrack,
+side_by_side on waypoints at 0.1 m/s, an L of 8 at 0.1 m/s, a 3x3 from alpha0 = 1 (mean error,
+worst max): scale 1: 0.037 / 0.014 / 0.058 / 0.060 / 0.023 m, 2.44 m; 0.3: 0.015 / 0.014 /
+0.010 / 0.010 / 0.050 m, 2.16 m (the 3x3 diverges); 0.1: 0.015 / 0.014 / 0.010 / 0.012 /
+0.019 m, 0.25 m; 0.03: 0.017 / 0.014 / 0.010 / 0.020 / 0.031 m, 0.28 m."""
 
 class EKF(GatedEstimator):
     """Extended Kalman filter of ``x`` and the learned parameters ``p``.
@@ -94,7 +105,11 @@ class EKF(GatedEstimator):
             raise ValueError(f"EKF sigma must be 4 positive numbers for E, N, psi, r (got {sig})")
         self.w_meas = 1.0 / sig
         self._R = np.diag(sig ** 2)
-        pvar = np.asarray(self.pset.arrival_var if param_arrival_var is None else param_arrival_var, float)
+        if param_arrival_var is None:  # the set's prior, narrowed for the model's parameters
+            pvar = np.asarray(self.pset.arrival_var, float).copy()
+            pvar[:self.pset.n_model] *= EKF_PARAM_PRIOR_SCALE
+        else:
+            pvar = np.asarray(param_arrival_var, float)
         if pvar.shape != (npar,) or np.any(~(pvar > 0)):
             raise ValueError(f"param_arrival_var must be {npar} numbers > 0 for {self.pset.names} (got {pvar})")
         self.initial_covariance = np.diag(np.concatenate([np.asarray(arrival_var, float), pvar]))
