@@ -258,16 +258,6 @@ class EKF(GatedEstimator):
         self._tau_prev = np.asarray(tau_applied, dtype=float).copy()
         self._predict(self._tau_prev)
 
-    @property
-    def still_water_probability(self) -> float:
-        """The probability of still water after the last sample (0 when the test is off)."""
-        return float(self.filter_state[1])
-
-    @property
-    def still_water_on(self) -> bool:
-        """Whether the still-water test runs."""
-        return bool(self.still_settings[0])
-
     def set_still_water(self, odds: float | None) -> None:
         """As :meth:`roboat.control.mhe.NMHE.set_still_water` (with the filter's covariance)."""
         nz = self.nz

@@ -1,4 +1,5 @@
-"""What every estimator of the sample shares: the measurement gate's settings and counters.
+"""What every estimator of the sample shares: the measurement gate's settings and counters
+(and the still-water test's state).
 
 :class:`GatedEstimator` holds them in the two arrays both executions of a sample use (the
 native sample points to them): :attr:`~GatedEstimator.settings_array`
@@ -47,6 +48,18 @@ class GatedEstimator:
         if not (ok[0] and ok[1] and ok[2]):
             c[DROPPED] += 1
         return vals, ok, all_used
+
+    # the still-water test's state (``filter_state``, ``still_settings``: arrays the
+    # estimator defines, which the native sample shares)
+    @property
+    def still_water_probability(self) -> float:
+        """The probability of still water after the last sample (0 when the test is off)."""
+        return float(self.filter_state[1])  # type: ignore[attr-defined]
+
+    @property
+    def still_water_on(self) -> bool:
+        """Whether the still-water test runs (see the estimator's ``set_still_water``)."""
+        return bool(self.still_settings[0])  # type: ignore[attr-defined]
 
     @property
     def settings(self) -> GateSettings:

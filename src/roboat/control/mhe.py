@@ -335,16 +335,6 @@ class NMHE(GatedEstimator):
         """The running mean of the normalised innovation (about 1 while the model fits)."""
         return float(self.filter_state[0])
 
-    @property
-    def still_water_probability(self) -> float:
-        """The probability of still water after the last sample (0 when the test is off)."""
-        return float(self.filter_state[1])
-
-    @property
-    def still_water_on(self) -> bool:
-        """Whether the still-water test runs (see :meth:`set_still_water`)."""
-        return bool(self.still_settings[0])
-
     def set_still_water(self, odds: float | None) -> None:
         """Weigh the hypothesis that the water is still (the learned current exactly zero)
         against a current, with prior odds ``odds`` (None or 0: off). Only with a learned,
