@@ -311,3 +311,10 @@ def test_the_ekf_peer_does_not_turn_the_first_samples_noise_into_its_gains():
                   "controller": {"estimator": "ekf"}})
     assert r.completed and float(np.max(r.error)) < 0.3
     assert float(np.min(r.alpha[:, 0])) > 0.1  # g_trans (truth 0.5) never near its bound 0.01
+
+
+def test_param_bounds_with_either_estimator():
+    """LBNMPC.param_bounds asks the estimator (the EKF has no solver to read them from)."""
+    for est in ("nmhe", "ekf"):
+        b = LBNMPC(Platform.from_shape("L3"), Racetrack(), estimator=est).param_bounds
+        assert b["g_trans"] == (0.01, 4.0) and b["current_E"] == (-1.0, 1.0)

@@ -481,8 +481,7 @@ class LBNMPC:
     def param_bounds(self) -> dict[str, tuple[float, float]]:
         """The bounds of each learned parameter (as the estimator applies them now: the
         alpha-type upper bounds widen with the platform)."""
-        s = self.mhe.solver
-        lo, hi = s.lbx0[6:], s.ubx0[6:]
+        lo, hi = self.mhe.parameter_bounds
         return {n: (float(a), float(b)) for n, a, b in zip(self.param_names, lo, hi)}
 
     @property
