@@ -182,15 +182,18 @@ class RtiSolver:
         nx, nu, N = ocp.nx, ocp.nu, ocp.N
         gvec = q["g"]
         dx0 = None
-        if ocp.x0_fixed:
-            if x0 is None:
-                raise ValueError(f"{ocp.name}: feedback needs x0 (the initial state)")
-            dx0 = np.asarray(x0, dtype=float) - self._x[0]
-            gvec = gvec + q["Fx"] @ dx0
-        if p_last is not None:
-            self.p[N] = p_last
-            rN_new = self.terminal_residual(self._x[N], self._p[N])
-            gvec = gvec + q["JNT"] @ (rN_new - q["rN"])
+        # (garbage in -- a huge or non-finite x0 -- overflows here; the QP below then fails
+        # and the caller falls back: no numpy warnings for the user)
+        with np.errstate(over="ignore", invalid="ignore"):
+            if ocp.x0_fixed:
+                if x0 is None:
+                    raise ValueError(f"{ocp.name}: feedback needs x0 (the initial state)")
+                dx0 = np.asarray(x0, dtype=float) - self._x[0]
+                gvec = gvec + q["Fx"] @ dx0
+            if p_last is not None:
+                self.p[N] = p_last
+                rN_new = self.terminal_residual(self._x[N], self._p[N])
+                gvec = gvec + q["JNT"] @ (rN_new - q["rN"])
         dw = self._solve_dense(q, gvec, dx0)
         if dw is None:
             self._dense_pending = None
