@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import interrupts
 from ..model.platform import Platform
 from ..model.reference import Racetrack
 
@@ -138,6 +139,7 @@ def run_bench(steps: int = 1000, sizes: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 6
     replay: dict[str, list[Any]] = {"x": [], "t": [], "alpha": [], "tau": []}
     t_sim0 = time.perf_counter()
     for k in range(steps):
+        interrupts.check()  # (a Ctrl-C inside CasADi's VM can be swallowed there)
         t = k * dt
         y = np.concatenate([sensors.measure(plant.x), tau_prev])
         t0 = time.perf_counter()
@@ -184,6 +186,7 @@ def run_bench(steps: int = 1000, sizes: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 6
         tp = np.zeros(3)
         tt, al = [], []
         for k in range(150):
+            interrupts.check()
             y = np.concatenate([sn.measure(pl.x), tp])
             cmd = c.step(k * dt, y)
             if k >= 20:
